@@ -1,0 +1,47 @@
+"""Constrained policy optimisation by Lagrangian relaxation, eq. (3).
+
+    max_theta  1/(1 + lam) E_{s_t ~ S_safe} [ R(s_{t+k}) - lam C(s_{t+k}) ],  k >= tail_start
+    min_{lam >= 0}  by plain gradient descent on the dual:  lam <- max(0, lam + lr (C - l))
+
+R and C are the ensemble means of the per-member TD(lambda) returns R^i and C^i. The
+paper writes "+ lam C"; with C a cost to be kept below l the penalty enters with a
+minus sign (equivalently C is a negative reward), which is what we implement.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from case_rl.agents.critics import ensemble_values, member_returns
+from case_rl.agents.imagination import imagine_ensemble
+
+
+def constrained_objective(returns, cost_returns, lagrange, tail_start: int):
+    """Eq. (3) for ensemble-mean returns ``[H, N]``: only steps t+k, k >= tail_start, count."""
+    tail_r = returns[tail_start:]
+    tail_c = cost_returns[tail_start:]
+    return jnp.mean(tail_r - lagrange * tail_c) / (1.0 + lagrange), jnp.mean(tail_c)
+
+
+def lagrange_update(lagrange, constraint_value, cost_limit: float, lr: float):
+    """One SGD step on the dual of eq. (3); d/d lam of -lam (C - l) is -(C - l)."""
+    return jnp.maximum(0.0, lagrange + lr * (constraint_value - cost_limit))
+
+
+def actor_loss(policy, others, safe_starts, key, lagrange, cfgs):
+    """Negative eq. (3) (plus an entropy bonus); gradients flow through the model rollout."""
+    model, value, safety, stats = others
+    model_cfg, critic_cfg, actor_cfg = cfgs
+    traj = imagine_ensemble(policy, model, stats, safe_starts, key, critic_cfg.horizon,
+                            actor_cfg, model_cfg)
+    # critic and model parameters are not differentiated: only ``policy`` is the argument
+    # of the gradient, values still pass gradients to the imagined states
+    v = ensemble_values(value, traj.states)
+    vs = ensemble_values(safety, traj.states)
+    returns, cost_returns = member_returns(traj, v, vs, critic_cfg)
+    objective, cost_tail = constrained_objective(
+        returns.mean(0), cost_returns.mean(0), lagrange, actor_cfg.tail_start)
+    entropy = -jnp.mean(traj.log_probs)
+    loss = -objective - actor_cfg.entropy_coef * entropy
+    return loss, {"objective": objective, "cost_return": cost_tail, "entropy": entropy,
+                  "reward_return": returns.mean(0)[actor_cfg.tail_start:].mean()}

@@ -1,0 +1,194 @@
+"""The CASE agent: ``act`` (policy + safety filter) and ``update`` (model, critics, actor, lambda).
+
+A thin class holds the state and calls one jitted function per step; every learner part
+is a pure function in its own module (dynamics, critics, actor, safety_filter).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from case_rl.agents.actor import actor_loss, lagrange_update
+from case_rl.agents.critics import critic_loss, critic_targets, init_critic_ensemble
+from case_rl.agents.imagination import imagine_ensemble
+from case_rl.agents.policy import init_policy, policy_mean_action, policy_sample
+from case_rl.agents.safety_filter import FilterFns, FilterResult, safety_filter
+from case_rl.config import CASEConfig
+from case_rl.models.dynamics import (
+    fit_stats, identity_stats, init_model, make_model_optimizer, model_train, predict_member)
+from case_rl.models.networks import apply_mlp, polyak_update
+from case_rl.training.replay import ReplayBuffer
+
+
+class CASEParams(eqx.Module):
+    policy: eqx.nn.MLP
+    model: eqx.nn.MLP  # stacked ensemble
+    value: eqx.nn.MLP  # stacked ensemble
+    safety: eqx.nn.MLP  # stacked ensemble
+    value_target: eqx.nn.MLP
+    safety_target: eqx.nn.MLP
+    stats: tuple  # ModelStats
+    lagrange: jnp.ndarray
+
+
+class OptStates(NamedTuple):
+    model: optax.OptState
+    critics: optax.OptState
+    policy: optax.OptState
+
+
+def _clipped_adam(lr: float, clip: float):
+    return optax.chain(optax.clip_by_global_norm(clip), optax.adam(lr))
+
+
+def filter_fns(params: CASEParams, cfg: CASEConfig) -> FilterFns:
+    """The learned system as the filter sees it: mean dynamics, safety critic, mean policy."""
+    return FilterFns(
+        dynamics=lambda net_i, s, a: predict_member(net_i, params.stats, s, a, cfg.model).next_mean,
+        safety_value=lambda critic_i, s: apply_mlp(critic_i, s)[..., 0],
+        policy=lambda s: policy_mean_action(params.policy, s, cfg.actor))
+
+
+def act_step(params: CASEParams, obs, key, cfg: CASEConfig, eps_safe: float, explore: bool):
+    """Algorithm 1's inner step: a_t ~ pi_theta(s_t); filter when s_t is in S_recovery."""
+    if explore:
+        a_t, _ = policy_sample(params.policy, obs, key, cfg.actor)
+    else:
+        a_t = policy_mean_action(params.policy, obs, cfg.actor)
+    if not cfg.filter.enabled:
+        zero = jnp.zeros(())
+        return FilterResult(a_t, jnp.zeros((), bool), zero, zero, zero), a_t
+    result = safety_filter(a_t, obs, params.model, params.safety, filter_fns(params, cfg),
+                           cfg.filter, eps_safe)
+    return result, a_t
+
+
+def critic_step(params: CASEParams, opt_state, starts, key, cfg: CASEConfig):
+    """One critic update: imagine from real states, TD(lambda) targets, regress, Polyak."""
+    traj = imagine_ensemble(params.policy, params.model, params.stats, starts, key,
+                            cfg.critic.horizon, cfg.actor, cfg.model)
+    returns, cost_returns = critic_targets(traj, params.value_target, params.safety_target,
+                                           cfg.critic)
+    critics = (params.value, params.safety)
+    states = jax.lax.stop_gradient(traj.states)
+    (loss, (v_loss, s_loss)), grads = eqx.filter_value_and_grad(critic_loss, has_aux=True)(
+        critics, states, returns, cost_returns)
+    opt = _clipped_adam(cfg.critic.learning_rate, cfg.critic.grad_clip)
+    updates, opt_state = opt.update(grads, opt_state, eqx.filter(critics, eqx.is_array))
+    value, safety = eqx.apply_updates(critics, updates)
+    params = eqx.tree_at(
+        lambda p: (p.value, p.safety, p.value_target, p.safety_target), params,
+        (value, safety, polyak_update(params.value_target, value, cfg.critic.polyak),
+         polyak_update(params.safety_target, safety, cfg.critic.polyak)))
+    return params, opt_state, {"value_loss": v_loss, "safety_loss": s_loss}
+
+
+def actor_step(params: CASEParams, opt_state, safe_starts, key, cfg: CASEConfig,
+               cost_limit: float):
+    """One policy update on eq. (3) and one SGD step on lambda."""
+    others = (params.model, params.value, params.safety, params.stats)
+    (loss, info), grads = eqx.filter_value_and_grad(actor_loss, has_aux=True)(
+        params.policy, others, safe_starts, key, params.lagrange,
+        (cfg.model, cfg.critic, cfg.actor))
+    opt = _clipped_adam(cfg.actor.learning_rate, cfg.actor.grad_clip)
+    updates, opt_state = opt.update(grads, opt_state, eqx.filter(params.policy, eqx.is_array))
+    policy = eqx.apply_updates(params.policy, updates)
+    lagrange = lagrange_update(params.lagrange, info["cost_return"], cost_limit,
+                               cfg.actor.lagrange_lr)
+    params = eqx.tree_at(lambda p: (p.policy, p.lagrange), params, (policy, lagrange))
+    return params, opt_state, info
+
+
+class CASEAgent:
+    """Holds parameters, optimiser states and the PRNG key; all maths is in pure functions."""
+
+    def __init__(self, cfg: CASEConfig, obs_dim: int, act_dim: int, key, eps_safe: float,
+                 cost_limit: float):
+        self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
+        self.eps_safe, self.cost_limit = float(eps_safe), float(cost_limit)
+        keys = jax.random.split(key, 6)
+        b = cfg.model.ensemble_size
+        value = init_critic_ensemble(keys[2], b, obs_dim, cfg.critic)
+        safety = init_critic_ensemble(keys[3], b, obs_dim, cfg.critic)
+        self.params = CASEParams(
+            policy=init_policy(keys[0], obs_dim, act_dim, cfg.actor),
+            model=init_model(keys[1], obs_dim, act_dim, cfg.model),
+            value=value, safety=safety, value_target=value, safety_target=safety,
+            stats=identity_stats(obs_dim, act_dim),
+            lagrange=jnp.asarray(cfg.actor.lagrange_init, jnp.float32))
+        p = self.params
+        self.opt_states = OptStates(
+            model=make_model_optimizer(cfg.model).init(eqx.filter(p.model, eqx.is_array)),
+            critics=_clipped_adam(cfg.critic.learning_rate, cfg.critic.grad_clip).init(
+                eqx.filter((p.value, p.safety), eqx.is_array)),
+            policy=_clipped_adam(cfg.actor.learning_rate, cfg.actor.grad_clip).init(
+                eqx.filter(p.policy, eqx.is_array)))
+        self.key = keys[5]
+        # configs are static (hashable frozen dataclasses): traced once, never again
+        self._act = eqx.filter_jit(act_step)
+        self._model_train = eqx.filter_jit(model_train)
+        self._critic_step = eqx.filter_jit(critic_step)
+        self._actor_step = eqx.filter_jit(actor_step)
+
+    def _next_key(self):
+        self.key, sub = jax.random.split(self.key)
+        return sub
+
+    def act(self, obs: np.ndarray, explore: bool = True):
+        """Returns (applied action, policy action, FilterResult) as host values."""
+        obs = np.asarray(obs, np.float32)
+        if obs.shape != (self.obs_dim,):
+            raise ValueError(f"observation shape {obs.shape} != ({self.obs_dim},)")
+        if not np.all(np.isfinite(obs)):
+            raise ValueError(f"observation has NaN/inf entries: {obs}")
+        result, a_t = self._act(self.params, jnp.asarray(obs), self._next_key(), self.cfg,
+                                self.eps_safe, explore)
+        result = jax.device_get(result)
+        return (np.asarray(result.action, np.float64), np.asarray(a_t, np.float64), result)
+
+    def update(self, buffer: ReplayBuffer) -> dict[str, float]:
+        """Model, then ``updates_per_episode`` alternating critic / actor+lambda steps."""
+        cfg, out = self.cfg, {}
+        t0 = time.perf_counter()
+        stats = fit_stats(buffer.view("obs"), buffer.view("act"), buffer.view("next_obs"),
+                          buffer.view("reward"))
+        self.params = eqx.tree_at(lambda p: p.stats, self.params, stats)
+        batches, weights = buffer.model_batches(cfg.model.updates_per_episode,
+                                                cfg.model.ensemble_size, cfg.model.batch_size)
+        model, model_opt, losses = self._model_train(
+            self.params.model, self.opt_states.model, stats, batches, weights, cfg.model)
+        losses = np.asarray(losses)
+        self.params = eqx.tree_at(lambda p: p.model, self.params, model)
+        self.opt_states = self.opt_states._replace(model=model_opt)
+        out["model_nll"] = float(losses[-1])
+        out["time_model"] = time.perf_counter() - t0
+
+        n_up = cfg.train.updates_per_episode
+        starts = buffer.start_states(n_up, cfg.critic.batch_size, safe_only=False)
+        safe_starts = buffer.start_states(n_up, cfg.actor.batch_size, safe_only=True)
+        t_critic = t_actor = 0.0
+        for j in range(n_up):
+            t0 = time.perf_counter()
+            self.params, critic_opt, c_info = self._critic_step(
+                self.params, self.opt_states.critics, jnp.asarray(starts[j]), self._next_key(),
+                cfg)
+            jax.block_until_ready(self.params.value)
+            t1 = time.perf_counter()
+            self.params, policy_opt, a_info = self._actor_step(
+                self.params, self.opt_states.policy, jnp.asarray(safe_starts[j]),
+                self._next_key(), cfg, self.cost_limit)
+            jax.block_until_ready(self.params.policy)
+            t_actor += time.perf_counter() - t1
+            t_critic += t1 - t0
+            self.opt_states = self.opt_states._replace(critics=critic_opt, policy=policy_opt)
+        out.update({k: float(v) for k, v in {**c_info, **a_info}.items()})
+        out["time_critics"], out["time_actor"] = t_critic, t_actor
+        out["lagrange_multiplier"] = float(self.params.lagrange)
+        return out

@@ -1,0 +1,57 @@
+"""Ensemble value critic V_phi and ensemble safety critic V_xi^safe (section 3.1).
+
+Member i is regressed on TD(lambda) targets computed from imagined rollouts through
+model member i, bootstrapped with member i's slow (Polyak) target copy.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from case_rl.agents.imagination import Trajectory
+from case_rl.agents.returns import reward_discounts, safety_discounts, td_lambda_returns
+from case_rl.config import CriticConfig
+from case_rl.models.networks import apply_ensemble, make_ensemble
+
+
+def init_critic_ensemble(key, members: int, obs_dim: int, cfg: CriticConfig):
+    return make_ensemble(key, members, obs_dim, 1, cfg.hidden_units, cfg.hidden_layers,
+                         cfg.activation)
+
+
+def ensemble_values(ens, states):
+    """Member i evaluates ``states[i]`` ([B, ..., obs] -> [B, ...])."""
+    return apply_ensemble(ens, states)[..., 0]
+
+
+def member_returns(traj: Trajectory, values, safety_values, cfg: CriticConfig):
+    """Per-member TD(lambda) returns R^i and C^i, each [B, H, N].
+
+    ``traj`` fields and the value arrays carry the ensemble axis first.
+    """
+    disc_r = reward_discounts(cfg.gamma, traj.terminations)
+    disc_c = safety_discounts(cfg.safety_gamma, traj.terminations, cfg.safety_uses_termination)
+    td = jax.vmap(td_lambda_returns, in_axes=(0, 0, 0, None))
+    returns = td(traj.rewards, values, disc_r, cfg.td_lambda)
+    cost_returns = td(traj.costs, safety_values, disc_c, cfg.safety_td_lambda)
+    return returns, cost_returns
+
+
+def critic_targets(traj: Trajectory, value_target, safety_target, cfg: CriticConfig):
+    traj = jax.lax.stop_gradient(traj)
+    v = ensemble_values(value_target, traj.states)
+    vs = ensemble_values(safety_target, traj.states)
+    returns, cost_returns = member_returns(traj, v, vs, cfg)
+    return jax.lax.stop_gradient(returns), jax.lax.stop_gradient(cost_returns)
+
+
+def critic_loss(critics, states, returns, cost_returns):
+    """0.5 ||v_i(s_t') - R^i(s_t')||^2 summed over members, averaged over t' and batch,
+    for both critics. ``states`` is [B, H + 1, N, obs]; the last state has no target."""
+    value, safety = critics
+    v = ensemble_values(value, states[:, :-1])
+    vs = ensemble_values(safety, states[:, :-1])
+    value_loss = 0.5 * jnp.mean(jnp.square(v - returns), axis=(1, 2)).sum()
+    safety_loss = 0.5 * jnp.mean(jnp.square(vs - cost_returns), axis=(1, 2)).sum()
+    return value_loss + safety_loss, (value_loss, safety_loss)

@@ -1,0 +1,41 @@
+"""Tanh-Gaussian policy pi_theta (Table 3: 2 x 256 ReLU)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from case_rl.config import ActorConfig
+from case_rl.models.networks import apply_mlp, make_mlp
+
+
+def init_policy(key, obs_dim: int, act_dim: int, cfg: ActorConfig) -> eqx.nn.MLP:
+    return make_mlp(key, obs_dim, 2 * act_dim, cfg.hidden_units, cfg.hidden_layers,
+                    cfg.activation)
+
+
+def _mean_logstd(policy, obs, cfg: ActorConfig):
+    out = apply_mlp(policy, obs)
+    act_dim = out.shape[-1] // 2
+    mu, raw = out[..., :act_dim], out[..., act_dim:]
+    # smooth squash of log-std into [min, max]
+    log_std = cfg.min_log_std + 0.5 * (cfg.max_log_std - cfg.min_log_std) * (jnp.tanh(raw) + 1)
+    return mu, log_std
+
+
+def policy_mean_action(policy, obs, cfg: ActorConfig):
+    """Deterministic action tanh(mu): used in the filter's rollouts and at evaluation."""
+    mu, _ = _mean_logstd(policy, obs, cfg)
+    return jnp.tanh(mu)
+
+
+def policy_sample(policy, obs, key, cfg: ActorConfig):
+    """Reparameterised sample in [-1, 1] and its log-probability."""
+    mu, log_std = _mean_logstd(policy, obs, cfg)
+    eps = jax.random.normal(key, mu.shape)
+    pre = mu + jnp.exp(log_std) * eps
+    action = jnp.tanh(pre)
+    logp = (-0.5 * eps**2 - log_std - 0.5 * jnp.log(2 * jnp.pi)).sum(-1)
+    logp = logp - (2 * (jnp.log(2.0) - pre - jax.nn.softplus(-2 * pre))).sum(-1)
+    return action, logp

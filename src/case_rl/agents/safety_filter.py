@@ -1,0 +1,138 @@
+"""Pessimistic planning-based safety filter (section 3.2): trigger eq. (4), plan eq. (5).
+
+The filter is written over three pure functions so that it can be checked on a
+hand-built system as well as run on the learned one:
+
+- ``dynamics(model_i, s, a) -> s'``  one ensemble member's mean prediction,
+- ``safety_value(critic_i, s) -> v``  safety-critic member i,
+- ``policy(s) -> a``  the base policy pi_theta (its mean action),
+
+with ``models`` and ``critics`` stacked pytrees (ensemble axis first). Member i's
+rollout is evaluated by critic i. Rollouts are deterministic (mean predictions, mean
+policy action) so that eq. (5) is a smooth function of the planned actions.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optax
+
+from case_rl.config import FilterConfig
+
+
+class FilterFns(NamedTuple):
+    dynamics: Callable
+    safety_value: Callable
+    policy: Callable
+
+
+class FilterResult(NamedTuple):
+    action: jnp.ndarray  # applied action: u_t when triggered, else a_t
+    triggered: jnp.ndarray  # bool, s_t in S_recovery (eq. 4)
+    worst_value: jnp.ndarray  # max over t' of the aggregated safety value (trigger rollout)
+    base_objective: jnp.ndarray  # eq. (5) of the policy's own rollout
+    plan_objective: jnp.ndarray  # eq. (5) of the applied plan (= base when not triggered)
+
+
+def rollout_safety_values(plan, planned, state, models, critics, fns: FilterFns):
+    """Safety values ``[B, H + 1]`` of s_t..s_{t+H} for every member, and the actions used.
+
+    Step t' applies ``plan[t']`` where ``planned[t']`` is true, else pi_theta(s_{t'}):
+    ``planned = [1, 0, ..]`` is the trigger's policy rollout from the sampled a_t,
+    ``planned = t' < m + 1`` is eq. (5) with the base policy in the tail.
+    """
+    def one_member(model_i, critic_i):
+        def step(s, xs):
+            u, use_plan = xs
+            a = jnp.where(use_plan, u, fns.policy(s))
+            s_next = fns.dynamics(model_i, s, a)
+            return s_next, (s_next, a)
+
+        _, (states, actions) = jax.lax.scan(step, state, (plan, planned))
+        states = jnp.concatenate([state[None], states], axis=0)
+        values = jax.vmap(lambda s: fns.safety_value(critic_i, s))(states)
+        return values, actions
+
+    return eqx.filter_vmap(one_member)(models, critics)
+
+
+def aggregate_members(values, pessimism: str):
+    """V_max^safe (worst member, the paper) or V_mean^safe (appendix A ablation)."""
+    if pessimism == "max":
+        return values.max(axis=0)
+    if pessimism == "mean":
+        return values.mean(axis=0)
+    raise ValueError(f"pessimism must be 'max' or 'mean', got {pessimism!r}")
+
+
+def in_recovery_set(values, eps_safe: float, pessimism: str = "max"):
+    """Eq. (4): s_t is in S_recovery when the aggregated value reaches eps_safe anywhere
+    along the look-ahead. ``values`` is [B, H + 1]."""
+    return aggregate_members(values, pessimism).max() >= eps_safe
+
+
+def safety_filter_objective(plan, planned, state, models, critics, fns: FilterFns,
+                            pessimism: str = "max"):
+    """Eq. (5): sum over t' = t..t+H of the aggregated safety value."""
+    values, _ = rollout_safety_values(plan, planned, state, models, critics, fns)
+    return aggregate_members(values, pessimism).sum()
+
+
+def optimise_plan(init_plan, planned, state, models, critics, fns: FilterFns,
+                  cfg: FilterConfig, low=-1.0, high=1.0):
+    """Projected gradient descent on eq. (5) (``cfg.optimization_steps`` steps, step size
+    ``cfg.learning_rate``), actions kept in the box. Returns the lowest-objective iterate
+    seen (the initial plan included), so the result never scores worse than the start."""
+    objective = jax.value_and_grad(
+        lambda p: safety_filter_objective(p, planned, state, models, critics, fns,
+                                          cfg.pessimism))
+    opt = optax.sgd(cfg.learning_rate)
+
+    def step(carry, _):
+        plan, opt_state, best_plan, best_val = carry
+        val, grad = objective(plan)
+        better = val < best_val
+        best_plan = jnp.where(better, plan, best_plan)
+        best_val = jnp.where(better, val, best_val)
+        updates, opt_state = opt.update(grad, opt_state)
+        plan = jnp.clip(optax.apply_updates(plan, updates), low, high)
+        return (plan, opt_state, best_plan, best_val), val
+
+    init = (init_plan, opt.init(init_plan), init_plan, jnp.inf)
+    (plan, _, best_plan, best_val), _ = jax.lax.scan(
+        step, init, None, length=cfg.optimization_steps)
+    final_val = objective(plan)[0]
+    better = final_val < best_val
+    return jnp.where(better, plan, best_plan), jnp.where(better, final_val, best_val)
+
+
+def safety_filter(policy_action, state, models, critics, fns: FilterFns, cfg: FilterConfig,
+                  eps_safe: float) -> FilterResult:
+    """One decision of Algorithm 1: check eq. (4) for the sampled a_t; when triggered,
+    solve eq. (5) and apply u_t. One ``lax.cond``: no planning cost when not triggered."""
+    horizon = cfg.horizon
+    steps = jnp.arange(horizon)
+    first_only = steps < 1
+    plan0 = jnp.zeros((horizon,) + policy_action.shape).at[0].set(policy_action)
+    values, actions = rollout_safety_values(plan0, first_only, state, models, critics, fns)
+    aggregated = aggregate_members(values, cfg.pessimism)
+    triggered = aggregated.max() >= eps_safe
+    base_objective = aggregated.sum()
+    n_planned = cfg.plan_steps if cfg.base_policy_tail else horizon
+    planned = steps < n_planned
+    # warm start: the base policy's actions along the members' rollouts
+    init_plan = actions.mean(axis=0).at[0].set(policy_action)
+
+    def plan_branch(_):
+        plan, value = optimise_plan(init_plan, planned, state, models, critics, fns, cfg)
+        return plan[0], value
+
+    def pass_branch(_):
+        return policy_action, base_objective
+
+    action, plan_objective = jax.lax.cond(triggered, plan_branch, pass_branch, None)
+    return FilterResult(action, triggered, aggregated.max(), base_objective, plan_objective)

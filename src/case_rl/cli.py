@@ -1,0 +1,101 @@
+"""``case-rl`` command line: train, tasks, bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from case_rl.config import CASEConfig, ConfigError
+
+
+def _build_config(args) -> CASEConfig:
+    cfg = CASEConfig()
+    overrides = list(args.set or [])
+    if args.task is not None:
+        overrides.append(f"train.task={args.task}")
+    if args.steps is not None:
+        overrides.append(f"train.total_steps={args.steps}")
+    if args.seed is not None:
+        overrides.append(f"train.seed={args.seed}")
+    return cfg.with_overrides(overrides)
+
+
+def cmd_train(args) -> int:
+    from case_rl.envs import get_spec
+    from case_rl.training.trainer import Trainer
+
+    if args.resume:
+        out = Path(args.resume)
+        cfg_path = out / "config.json"
+        if not cfg_path.exists():
+            raise FileNotFoundError(f"{cfg_path}: missing; --resume needs a run directory")
+        cfg = CASEConfig.from_dict(json.loads(cfg_path.read_text()))
+        if args.steps is not None:  # allow extending a finished run
+            cfg = cfg.with_overrides([f"train.total_steps={args.steps}"])
+    else:
+        cfg = _build_config(args)
+        get_spec(cfg.train.task)  # unknown task: error before anything is written
+        out = Path(args.out) if args.out else Path("runs") / (
+            f"case-{cfg.train.task}-s{cfg.train.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
+    trainer = Trainer(cfg, out, show_progress=not args.quiet)
+    trainer.train(resume=bool(args.resume))
+    print(f"run directory: {out}")
+    return 0
+
+
+def cmd_tasks(args) -> int:
+    from case_rl.envs import get_spec, make, task_names
+
+    print(f"{'task':<16} {'suite':<18} {'obs':>4} {'act':>4} {'steps':>6}  constraint")
+    for name in task_names():
+        spec = get_spec(name)
+        env = make(name)
+        print(f"{name:<16} {spec.suite:<18} {env.observation_space.shape[0]:>4} "
+              f"{env.action_space.shape[0]:>4} {spec.episode_steps:>6}  {spec.constraint}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from case_rl.experiments.bench import main as bench_main
+
+    return bench_main(args)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="case-rl", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    tr = sub.add_parser("train", help="train CASE (Algorithm 1)")
+    tr.add_argument("--task", help="task name (see 'case-rl tasks'); default quad2d-stab")
+    tr.add_argument("--steps", type=int, help="environment steps (train.total_steps)")
+    tr.add_argument("--seed", type=int, help="random seed (train.seed)")
+    tr.add_argument("--out", help="run directory (default runs/case-TASK-sSEED-TIME)")
+    tr.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="override any config value, e.g. --set filter.enabled=false")
+    tr.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=cmd_train)
+
+    ta = sub.add_parser("tasks", help="list the registered tasks")
+    ta.set_defaults(func=cmd_tasks)
+
+    be = sub.add_parser("bench", help="time the filter decision and the update parts")
+    be.add_argument("--task", default="quad2d-stab")
+    be.add_argument("--repeats", type=int, default=50)
+    be.add_argument("--set", action="append", metavar="KEY=VALUE")
+    be.set_defaults(func=cmd_bench)
+
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, KeyError, ValueError, FileNotFoundError, FileExistsError) as e:
+        msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+        print(f"case-rl: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

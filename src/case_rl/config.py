@@ -1,0 +1,264 @@
+"""Configuration: one frozen dataclass of defaults per component.
+
+Defaults are the paper's Table 3. Values the paper does not give are marked
+``# not in paper`` and their reasons are in ``docs/configuration.md``.
+Any value can be overridden with a dotted key (``filter.enabled=false``); unknown
+keys and badly typed values raise :class:`ConfigError` naming the key and what is
+accepted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration key or value is not accepted."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Probabilistic ensemble transition model (appendix B, Table 3)."""
+
+    ensemble_size: int = 7  # B
+    hidden_layers: int = 4
+    hidden_units: int = 200
+    activation: Literal["softsign", "relu", "tanh", "silu"] = "softsign"
+    learning_rate: float = 1e-3
+    batch_size: int = 256  # not in paper
+    updates_per_episode: int = 200  # not in paper
+    min_logvar: float = -10.0  # not in paper: soft lower bound of the learned log-variance
+    max_logvar: float = 0.5  # not in paper: soft upper bound of the learned log-variance
+    weight_decay: float = 1e-5  # not in paper
+
+    def validate(self) -> None:
+        _positive(self, "ensemble_size", "hidden_layers", "hidden_units", "batch_size",
+                  "updates_per_episode", "learning_rate")
+        if not self.min_logvar < self.max_logvar:
+            raise ConfigError("model.min_logvar must be < model.max_logvar")
+
+
+@dataclass(frozen=True)
+class CriticConfig:
+    """Ensemble value critic and ensemble safety critic (section 3.1, Table 3)."""
+
+    horizon: int = 12  # H_v
+    hidden_layers: int = 2
+    hidden_units: int = 256
+    activation: Literal["softsign", "relu", "tanh", "silu"] = "softsign"
+    gamma: float = 0.99
+    td_lambda: float = 0.9
+    safety_gamma: float = 0.9
+    safety_td_lambda: float = 0.75
+    polyak: float = 0.995
+    learning_rate: float = 3e-4  # not in paper
+    batch_size: int = 64  # not in paper: real start states per imagined-rollout batch
+    grad_clip: float = 100.0  # not in paper
+    safety_uses_termination: bool = False  # appendix A, figure 5a ablation when true
+
+    def validate(self) -> None:
+        _positive(self, "horizon", "hidden_layers", "hidden_units", "batch_size",
+                  "learning_rate", "grad_clip")
+        _unit(self, "gamma", "td_lambda", "safety_gamma", "safety_td_lambda", "polyak")
+
+
+@dataclass(frozen=True)
+class ActorConfig:
+    """Constrained tanh-Gaussian policy, Lagrangian relaxation eq. (3)."""
+
+    hidden_layers: int = 2
+    hidden_units: int = 256
+    activation: Literal["relu", "softsign", "tanh", "silu"] = "relu"
+    learning_rate: float = 5e-4
+    # k of eq. (3): rollout steps t+k, k >= tail_start, enter the objective.
+    # Table 3's "policy horizon 4" read as k (docs/configuration.md).
+    tail_start: int = 4
+    batch_size: int = 64  # not in paper: safe start states per actor update
+    entropy_coef: float = 1e-3  # not in paper
+    grad_clip: float = 100.0  # not in paper
+    min_log_std: float = -5.0  # not in paper
+    max_log_std: float = 1.0  # not in paper
+    lagrange_lr: float = 3e-4
+    lagrange_init: float = 0.0  # not in paper
+    # l of eq. (1); None = the task's own default (envs registry).
+    cost_limit: float | None = None
+
+    def validate(self) -> None:
+        _positive(self, "hidden_layers", "hidden_units", "batch_size", "learning_rate",
+                  "grad_clip", "lagrange_lr")
+        if self.tail_start < 0:
+            raise ConfigError("actor.tail_start must be >= 0")
+        if self.lagrange_init < 0:
+            raise ConfigError("actor.lagrange_init must be >= 0 (lambda >= 0)")
+        if self.entropy_coef < 0:
+            raise ConfigError("actor.entropy_coef must be >= 0")
+        if self.cost_limit is not None and self.cost_limit < 0:
+            raise ConfigError("actor.cost_limit must be >= 0 or null")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Pessimistic planning-based safety filter (section 3.2, Table 3)."""
+
+    enabled: bool = True  # false: explore with pi_theta alone (appendix A)
+    horizon: int = 5  # H_filter
+    # m + 1 planned actions u_t..u_{t+m}; the base policy fills the rest of H_filter.
+    plan_steps: int = 3  # not in paper
+    optimization_steps: int = 50
+    learning_rate: float = 0.1
+    # eps_safe of eq. (4); None = the task's own default (0.5, Table 3).
+    eps_safe: float | None = None
+    pessimism: Literal["max", "mean"] = "max"
+    base_policy_tail: bool = True  # false: planned actions over the whole horizon
+
+    def validate(self) -> None:
+        _positive(self, "horizon", "plan_steps", "optimization_steps", "learning_rate")
+        if self.plan_steps > self.horizon:
+            raise ConfigError(
+                f"filter.plan_steps ({self.plan_steps}) must be <= filter.horizon ({self.horizon})")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Algorithm 1 outer loop; none of these are in the paper."""
+
+    task: str = "quad2d-stab"
+    seed: int = 0
+    total_steps: int = 7500  # 30 quad2d episodes, about 15 min on 2 CPU cores
+    warmup_episodes: int = 1  # episodes collected before the first update
+    updates_per_episode: int = 50  # critic + actor updates after each episode
+    buffer_capacity: int = 1_000_000
+    checkpoint_every: int = 5  # episodes
+
+    def validate(self) -> None:
+        _positive(self, "total_steps", "updates_per_episode", "buffer_capacity",
+                  "checkpoint_every")
+        if self.warmup_episodes < 0:
+            raise ConfigError("train.warmup_episodes must be >= 0")
+
+
+@dataclass(frozen=True)
+class CASEConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    critic: CriticConfig = field(default_factory=CriticConfig)
+    actor: ActorConfig = field(default_factory=ActorConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def validate(self) -> "CASEConfig":
+        for f in dataclasses.fields(self):
+            getattr(self, f.name).validate()
+        if self.actor.tail_start >= self.critic.horizon:
+            raise ConfigError(
+                f"actor.tail_start ({self.actor.tail_start}) must be < critic.horizon "
+                f"({self.critic.horizon}): the tail of eq. (3) would be empty")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "CASEConfig":
+        cfg = cls()
+        for section, values in d.items():
+            if not isinstance(values, dict):
+                raise ConfigError(f"config section {section!r} must be a mapping")
+            for key, value in values.items():
+                cfg = cfg.set(f"{section}.{key}", value)
+        return cfg.validate()
+
+    def set(self, dotted_key: str, value: Any) -> "CASEConfig":
+        """Return a copy with ``section.key`` set to ``value`` (a string is parsed as YAML)."""
+        sections = {f.name: f for f in dataclasses.fields(self)}
+        parts = dotted_key.split(".")
+        if len(parts) != 2 or parts[0] not in sections:
+            raise ConfigError(
+                f"unknown config key {dotted_key!r}; accepted keys: {', '.join(all_keys())}")
+        section_obj = getattr(self, parts[0])
+        fields = {f.name: f for f in dataclasses.fields(section_obj)}
+        if parts[1] not in fields:
+            raise ConfigError(
+                f"unknown config key {dotted_key!r}; keys of section {parts[0]!r}: "
+                f"{', '.join(parts[0] + '.' + k for k in fields)}")
+        hints = typing.get_type_hints(type(section_obj))
+        coerced = _coerce(dotted_key, value, hints[parts[1]])
+        new_section = dataclasses.replace(section_obj, **{parts[1]: coerced})
+        return dataclasses.replace(self, **{parts[0]: new_section})
+
+    def with_overrides(self, overrides: list[str]) -> "CASEConfig":
+        cfg = self
+        for item in overrides:
+            if "=" not in item:
+                raise ConfigError(f"override {item!r} must look like key=value")
+            key, raw = item.split("=", 1)
+            cfg = cfg.set(key.strip(), raw)
+        return cfg.validate()
+
+
+def all_keys() -> list[str]:
+    cfg = CASEConfig()
+    return [f"{s.name}.{f.name}" for s in dataclasses.fields(cfg)
+            for f in dataclasses.fields(getattr(cfg, s.name))]
+
+
+def _coerce(key: str, value: Any, hint: Any) -> Any:
+    if isinstance(value, str):
+        try:
+            value = yaml.safe_load(value) if value.strip() != "" else value
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{key}: cannot parse value {value!r}: {e}") from None
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(f"{key}: got {value!r}; accepted: {', '.join(map(repr, args))}")
+        return value
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(key, value, inner[0])
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: got {value!r}; accepted: true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: got {value!r}; accepted: an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: got {value!r}; accepted: a number")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: got {value!r}; accepted: a finite number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: got {value!r}; accepted: a string")
+        return value
+    raise ConfigError(f"{key}: unsupported type {hint}")
+
+
+def _positive(obj: Any, *names: str) -> None:
+    section = type(obj).__name__.replace("Config", "").lower()
+    for n in names:
+        if not getattr(obj, n) > 0:
+            raise ConfigError(f"{section}.{n} must be > 0, got {getattr(obj, n)!r}")
+
+
+def _unit(obj: Any, *names: str) -> None:
+    section = type(obj).__name__.replace("Config", "").lower()
+    for n in names:
+        v = getattr(obj, n)
+        if not 0.0 <= v <= 1.0:
+            raise ConfigError(f"{section}.{n} must lie in [0, 1], got {v!r}")

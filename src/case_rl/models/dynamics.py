@@ -1,0 +1,130 @@
+"""PETS-style probabilistic ensemble transition model (appendix B).
+
+Member i maps a normalised (s, a) to a diagonal Gaussian over the normalised state
+delta, a Gaussian reward, and Bernoulli logits for the constraint cost I and the
+termination flag d of the transition. Trained by negative log-likelihood, each member
+on its own bootstrap of the replay data (Poisson(1) weights per transition, drawn once
+when the transition enters the buffer: the online bootstrap of Oza and Russell).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from case_rl.config import ModelConfig
+from case_rl.models.networks import apply_ensemble, apply_mlp, make_ensemble
+
+
+class ModelStats(NamedTuple):
+    """Input/output normalisation fitted on the replay data (not trained by SGD)."""
+
+    in_mean: jnp.ndarray
+    in_std: jnp.ndarray
+    delta_mean: jnp.ndarray
+    delta_std: jnp.ndarray
+    reward_mean: jnp.ndarray
+    reward_std: jnp.ndarray
+
+
+class Prediction(NamedTuple):
+    next_mean: jnp.ndarray  # next-state mean, raw units
+    next_std: jnp.ndarray  # next-state std, raw units
+    reward_mean: jnp.ndarray
+    reward_std: jnp.ndarray
+    cost_logit: jnp.ndarray
+    term_logit: jnp.ndarray
+
+
+def identity_stats(obs_dim: int, act_dim: int) -> ModelStats:
+    d = obs_dim + act_dim
+    return ModelStats(jnp.zeros(d), jnp.ones(d), jnp.zeros(obs_dim), jnp.ones(obs_dim),
+                      jnp.zeros(()), jnp.ones(()))
+
+
+def fit_stats(obs: np.ndarray, act: np.ndarray, next_obs: np.ndarray,
+              reward: np.ndarray) -> ModelStats:
+    x = np.concatenate([obs, act], axis=-1)
+    delta = next_obs - obs
+    eps = 1e-6
+    return ModelStats(
+        jnp.asarray(x.mean(0), jnp.float32), jnp.asarray(x.std(0) + eps, jnp.float32),
+        jnp.asarray(delta.mean(0), jnp.float32), jnp.asarray(delta.std(0) + eps, jnp.float32),
+        jnp.asarray(reward.mean(), jnp.float32), jnp.asarray(reward.std() + eps, jnp.float32))
+
+
+def init_model(key, obs_dim: int, act_dim: int, cfg: ModelConfig) -> eqx.nn.MLP:
+    # outputs: delta mean, delta logvar, reward mean, reward logvar, cost logit, term logit
+    return make_ensemble(key, cfg.ensemble_size, obs_dim + act_dim, 2 * obs_dim + 4,
+                         cfg.hidden_units, cfg.hidden_layers, cfg.activation)
+
+
+def _bounded_logvar(raw, cfg: ModelConfig):
+    # PETS soft bounds: smooth, keeps gradients, never outside [min, max].
+    logvar = cfg.max_logvar - jax.nn.softplus(cfg.max_logvar - raw)
+    return cfg.min_logvar + jax.nn.softplus(logvar - cfg.min_logvar)
+
+
+def _split(raw, obs_dim: int, cfg: ModelConfig):
+    mu = raw[..., :obs_dim]
+    logvar = _bounded_logvar(raw[..., obs_dim:2 * obs_dim], cfg)
+    r_mu = raw[..., 2 * obs_dim]
+    r_logvar = _bounded_logvar(raw[..., 2 * obs_dim + 1], cfg)
+    return mu, logvar, r_mu, r_logvar, raw[..., 2 * obs_dim + 2], raw[..., 2 * obs_dim + 3]
+
+
+def predict_member(net_i, stats: ModelStats, obs, act, cfg: ModelConfig) -> Prediction:
+    """One member's prediction for a batch of (obs, act) in raw units."""
+    obs_dim = obs.shape[-1]
+    x = (jnp.concatenate([obs, act], -1) - stats.in_mean) / stats.in_std
+    mu, logvar, r_mu, r_logvar, c_logit, d_logit = _split(apply_mlp(net_i, x), obs_dim, cfg)
+    return Prediction(
+        next_mean=obs + stats.delta_mean + stats.delta_std * mu,
+        next_std=stats.delta_std * jnp.exp(0.5 * logvar),
+        reward_mean=stats.reward_mean + stats.reward_std * r_mu,
+        reward_std=stats.reward_std * jnp.exp(0.5 * r_logvar),
+        cost_logit=c_logit, term_logit=d_logit)
+
+
+def gaussian_nll(x, mu, logvar):
+    return 0.5 * (jnp.square(x - mu) * jnp.exp(-logvar) + logvar + jnp.log(2 * jnp.pi))
+
+
+def model_nll(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig):
+    """Bootstrap-weighted mean NLL; ``batch`` arrays have the ensemble axis first."""
+    obs_dim = batch["obs"].shape[-1]
+    x = (jnp.concatenate([batch["obs"], batch["act"]], -1) - stats.in_mean) / stats.in_std
+    mu, logvar, r_mu, r_logvar, c_logit, d_logit = _split(apply_ensemble(net, x), obs_dim, cfg)
+    delta_n = (batch["next_obs"] - batch["obs"] - stats.delta_mean) / stats.delta_std
+    reward_n = (batch["reward"] - stats.reward_mean) / stats.reward_std
+    nll = (gaussian_nll(delta_n, mu, logvar).sum(-1)
+           + gaussian_nll(reward_n, r_mu, r_logvar)
+           + optax.sigmoid_binary_cross_entropy(c_logit, batch["cost"])
+           + optax.sigmoid_binary_cross_entropy(d_logit, batch["terminated"]))
+    return jnp.sum(weights * nll) / jnp.maximum(jnp.sum(weights), 1.0)
+
+
+def make_model_optimizer(cfg: ModelConfig):
+    return optax.adamw(cfg.learning_rate, weight_decay=cfg.weight_decay)
+
+
+def model_train(net, opt_state, stats: ModelStats, batches: dict, weights, cfg: ModelConfig):
+    """``U`` NLL gradient steps over stacked minibatches ``batches[k]: [U, B, batch, ...]``."""
+    opt = make_model_optimizer(cfg)
+    params, static = eqx.partition(net, eqx.is_array)
+
+    def step(carry, xs):
+        params, opt_state = carry
+        batch, w = xs
+        loss, grads = jax.value_and_grad(
+            lambda p: model_nll(eqx.combine(p, static), stats, batch, w, cfg))(params)
+        updates, opt_state = opt.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state), loss
+
+    (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), (batches, weights))
+    return eqx.combine(params, static), opt_state, losses

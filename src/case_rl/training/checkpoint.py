@@ -1,0 +1,127 @@
+"""Atomic checkpoints and resume.
+
+A checkpoint is a directory ``checkpoint/`` with ``agent.eqx`` (all parameters and
+optimiser states), ``buffer.npz`` (the replay buffer with its bootstrap weights),
+``state.json`` (episode, env steps, wall time, PRNG states) and ``manifest.json``
+(SHA-256 of each file). It is written to ``checkpoint.tmp/`` and swapped in with
+renames, so a killed write leaves the previous good checkpoint loadable.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+FORMAT = "case-rl-checkpoint-v1"
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def save(trainer) -> Path:
+    out = trainer.out_dir
+    tmp, final, old = out / "checkpoint.tmp", out / "checkpoint", out / "checkpoint.old"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    agent = trainer.agent
+    eqx.tree_serialise_leaves(tmp / "agent.eqx", (agent.params, agent.opt_states))
+    np.savez(tmp / "buffer.npz", **trainer.buffer.state_dict())
+    state = {
+        "format": FORMAT, "task": trainer.cfg.train.task, "config": trainer.cfg.to_dict(),
+        "episode": trainer.episode, "env_steps": trainer.env_steps,
+        "wall_time": trainer.wall_time,
+        "agent_key": np.asarray(jax.random.key_data(agent.key)).tolist()
+        if jnp.issubdtype(agent.key.dtype, jax.dtypes.prng_key) else np.asarray(agent.key).tolist(),
+        "buffer_rng": trainer.buffer.rng.bit_generator.state,
+    }
+    (tmp / "state.json").write_text(json.dumps(state))
+    manifest = {name: _sha256(tmp / name) for name in ("agent.eqx", "buffer.npz", "state.json")}
+    (tmp / "manifest.json").write_text(json.dumps(manifest))
+    for f in tmp.iterdir():
+        with f.open("rb") as fh:
+            os.fsync(fh.fileno())
+    if final.exists():
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(final, old)
+    os.replace(tmp, final)
+    if old.exists():
+        shutil.rmtree(old)
+    return final
+
+
+def _validate(ckpt: Path) -> dict:
+    manifest_path = ckpt / "manifest.json"
+    if not manifest_path.exists():
+        raise CheckpointError(f"{manifest_path}: missing; {ckpt} is not a case-rl checkpoint")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{manifest_path}: not valid JSON ({e})") from None
+    for name, digest in manifest.items():
+        f = ckpt / name
+        if not f.exists():
+            raise CheckpointError(f"{f}: missing from the checkpoint")
+        if _sha256(f) != digest:
+            raise CheckpointError(f"{f}: content does not match its checksum (truncated or "
+                                  "damaged)")
+    state = json.loads((ckpt / "state.json").read_text())
+    if state.get("format") != FORMAT:
+        raise CheckpointError(f"{ckpt / 'state.json'}: format {state.get('format')!r}, "
+                              f"expected {FORMAT!r}")
+    return state
+
+
+def find(out_dir: Path) -> Path | None:
+    for name in ("checkpoint", "checkpoint.old"):
+        if (out_dir / name / "manifest.json").exists():
+            return out_dir / name
+    return None
+
+
+def maybe_resume(trainer) -> bool:
+    ckpt = find(trainer.out_dir)
+    if ckpt is None:
+        return False
+    state = _validate(ckpt)
+    if state["config"] != trainer.cfg.to_dict():
+        diff = [f"{s}.{k}" for s, sec in state["config"].items() for k, v in sec.items()
+                if trainer.cfg.to_dict()[s].get(k) != v]
+        raise CheckpointError(f"{ckpt}: saved with a different config (keys {diff}); resume "
+                              "with the run's own config or use a new --out directory")
+    agent = trainer.agent
+    try:
+        agent.params, agent.opt_states = eqx.tree_deserialise_leaves(
+            ckpt / "agent.eqx", (agent.params, agent.opt_states))
+    except Exception as e:  # wrong shapes or a foreign file
+        raise CheckpointError(f"{ckpt / 'agent.eqx'}: cannot be loaded into this agent ({e})") \
+            from None
+    key = np.asarray(state["agent_key"], np.uint32)
+    agent.key = jax.random.wrap_key_data(key) if jnp.issubdtype(
+        agent.key.dtype, jax.dtypes.prng_key) else jnp.asarray(key)
+    with np.load(ckpt / "buffer.npz") as data:
+        trainer.buffer.load_state_dict({k: data[k] for k in data.files})
+    trainer.buffer.rng.bit_generator.state = state["buffer_rng"]
+    trainer.episode, trainer.env_steps = state["episode"], state["env_steps"]
+    trainer.wall_time = state["wall_time"]
+    return True
+
+
+def save_final_params(agent, path: Path) -> None:
+    tmp = path.with_suffix(".tmp")
+    eqx.tree_serialise_leaves(tmp, agent.params)
+    os.replace(tmp, path)

@@ -1,0 +1,75 @@
+"""metrics.csv (one row per episode), TensorBoard events (tensorboardX) and a rich progress bar."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+
+class RunLogger:
+    def __init__(self, out_dir: Path, columns: list[str], cfg, tensorboard: bool,
+                 resume_rows: int = 0):
+        self.out_dir, self.columns = Path(out_dir), columns
+        (self.out_dir / "config.json").write_text(cfg.to_json())
+        path = self.out_dir / "metrics.csv"
+        rows = []
+        if resume_rows and path.exists():
+            # drop rows written after the checkpoint: a resumed run never duplicates a row
+            with path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(r["episode"]) <= resume_rows]
+        self._file = path.open("w", newline="")
+        self._csv = csv.DictWriter(self._file, fieldnames=columns)
+        self._csv.writeheader()
+        for r in rows:
+            self._csv.writerow(r)
+        self._file.flush()
+        self._tb = None
+        if tensorboard:
+            from tensorboardX import SummaryWriter
+            self._tb = SummaryWriter(str(self.out_dir / "tensorboard"))
+
+    def write(self, row: dict) -> None:
+        self._csv.writerow({k: row.get(k, float("nan")) for k in self.columns})
+        self._file.flush()
+        if self._tb is not None:
+            for k, v in row.items():
+                if k not in ("episode", "env_steps") and isinstance(v, (int, float)) \
+                        and math.isfinite(v):
+                    self._tb.add_scalar(k, v, row["env_steps"])
+
+    def close(self) -> None:
+        self._file.close()
+        if self._tb is not None:
+            self._tb.close()
+
+    def progress(self, total: int, done: int, enabled: bool) -> "EpisodeProgress":
+        return EpisodeProgress(total, done, enabled)
+
+
+class EpisodeProgress:
+    """Live bar: episode, return, violation rate, filter trigger rate, lambda."""
+
+    def __init__(self, total: int, done: int, enabled: bool):
+        self.enabled = enabled
+        self.bar = Progress(
+            TextColumn("[bold]CASE"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
+            TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+            disable=not enabled)
+        self.task = self.bar.add_task("train", total=total, completed=done, info="")
+
+    def __enter__(self):
+        self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        self.bar.__exit__(*exc)
+
+    def advance(self, row: dict) -> None:
+        info = (f"ep {row['episode']} | return {row['episode_return']:.1f} | "
+                f"viol {100 * row['violation_rate']:.1f}% | filter {100 * row['filter_rate']:.1f}% | "
+                f"lambda {row['lagrange_multiplier']:.3f}")
+        self.bar.update(self.task, completed=min(row["env_steps"], self.bar.tasks[0].total),
+                        info=info)

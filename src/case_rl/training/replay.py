@@ -1,0 +1,76 @@
+"""Replay buffer D of Algorithm 1 (host memory, numpy), with per-member bootstrap weights."""
+
+from __future__ import annotations
+
+import numpy as np
+
+FIELDS = ("obs", "act", "reward", "cost", "obs_cost", "terminated", "next_obs")
+
+
+class ReplayBuffer:
+    """Transitions (s_t, a_t, r_t, I(s_{t+1}), I(s_t), d_t, s_{t+1}).
+
+    ``cost`` is the cost the env reported for the step (the state after it);
+    ``obs_cost`` is I(s_t), used to pick the safe start states of eq. (3). Each
+    transition gets a Poisson(1) weight per ensemble member when it is added: member i
+    trains on its own fixed bootstrap resample of D.
+    """
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, members: int,
+                 rng: np.random.Generator):
+        self.capacity, self.size, self.ptr = capacity, 0, 0
+        self.rng = rng
+        f32 = np.float32
+        self.data = {
+            "obs": np.zeros((capacity, obs_dim), f32), "act": np.zeros((capacity, act_dim), f32),
+            "reward": np.zeros((capacity,), f32), "cost": np.zeros((capacity,), f32),
+            "obs_cost": np.zeros((capacity,), f32), "terminated": np.zeros((capacity,), f32),
+            "next_obs": np.zeros((capacity, obs_dim), f32),
+        }
+        self.boot = np.zeros((capacity, members), f32)
+
+    def add_episode(self, episode: dict[str, np.ndarray]) -> None:
+        n = len(episode["obs"])
+        for k in FIELDS:
+            if len(episode[k]) != n:
+                raise ValueError(f"episode field {k!r} has {len(episode[k])} rows, expected {n}")
+        idx = (self.ptr + np.arange(n)) % self.capacity
+        for k in FIELDS:
+            self.data[k][idx] = episode[k]
+        self.boot[idx] = self.rng.poisson(1.0, size=(n, self.boot.shape[1]))
+        self.ptr = int((self.ptr + n) % self.capacity)
+        self.size = int(min(self.size + n, self.capacity))
+
+    def view(self, key: str) -> np.ndarray:
+        return self.data[key][: self.size]
+
+    def model_batches(self, updates: int, members: int, batch: int):
+        """[updates, members, batch, ...] minibatches (independent per member) + weights."""
+        idx = self.rng.integers(0, self.size, size=(updates, members, batch))
+        batches = {k: self.data[k][idx] for k in FIELDS}
+        weights = self.boot[idx, np.arange(members)[None, :, None]]
+        return batches, weights
+
+    def start_states(self, updates: int, n: int, safe_only: bool) -> np.ndarray:
+        """[updates, n, obs] real states; with ``safe_only`` only states with I(s) = 0."""
+        if safe_only:
+            pool = np.flatnonzero(self.view("obs_cost") == 0.0)
+            if pool.size == 0:
+                raise RuntimeError("no safe state (I(s) = 0) in the replay buffer to start "
+                                   "the actor's rollouts from")
+        else:
+            pool = np.arange(self.size)
+        idx = pool[self.rng.integers(0, pool.size, size=(updates, n))]
+        return self.data["obs"][idx]
+
+    def state_dict(self) -> dict:
+        out = {k: self.view(k).copy() for k in FIELDS}
+        out.update(boot=self.boot[: self.size].copy(), ptr=self.ptr, size=self.size)
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        n = int(state["size"])
+        for k in FIELDS:
+            self.data[k][:n] = state[k]
+        self.boot[:n] = state["boot"]
+        self.size, self.ptr = n, int(state["ptr"])

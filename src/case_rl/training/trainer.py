@@ -1,0 +1,155 @@
+"""Algorithm 1: explore an episode with pi_theta + safety filter, add it to D, update.
+
+Writes a run directory: ``config.json``, ``metrics.csv`` (one row per episode),
+TensorBoard events, ``checkpoint/`` (atomic, for resume) and ``final_params.eqx``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import jax
+import numpy as np
+
+from case_rl.agents.case import CASEAgent
+from case_rl.config import CASEConfig
+from case_rl.envs import get_spec, make
+from case_rl.training.logger import RunLogger
+from case_rl.training.replay import FIELDS, ReplayBuffer
+
+METRIC_COLUMNS = [
+    "episode", "env_steps", "episode_return", "episode_cost", "episode_length",
+    "violation_rate", "filter_rate", "lagrange_multiplier", "wall_time",
+    "time_acting", "time_model", "time_critics", "time_actor",
+    "filter_latency_ms", "model_nll", "value_loss", "safety_loss", "cost_return",
+]
+
+
+@dataclass
+class EpisodeStats:
+    episode_return: float
+    episode_cost: float
+    episode_length: int
+    filter_rate: float
+    time_acting: float
+    filter_latency_ms: float  # median wall time of a triggered decision (nan if none)
+
+    @property
+    def violation_rate(self) -> float:
+        return self.episode_cost / max(self.episode_length, 1)
+
+
+def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
+                on_step: Callable | None = None):
+    """One episode; returns (transitions for D, EpisodeStats)."""
+    obs, info = env.reset(seed=seed)
+    obs_cost = info["cost"]
+    ep = {k: [] for k in FIELDS}
+    ret = cost = triggered = 0.0
+    latencies, t_start, done, steps = [], time.perf_counter(), False, 0
+    while not done:
+        t0 = time.perf_counter()
+        action, policy_action, result = agent.act(obs, explore=explore)
+        dt = time.perf_counter() - t0
+        if bool(result.triggered):
+            triggered += 1
+            latencies.append(dt)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        for k, v in zip(FIELDS, (obs, action, reward, info["cost"], obs_cost,
+                                 float(terminated), next_obs)):
+            ep[k].append(v)
+        if on_step is not None:
+            on_step(obs, policy_action, action, result, info["cost"])
+        ret, cost, steps = ret + reward, cost + info["cost"], steps + 1
+        obs, obs_cost, done = next_obs, info["cost"], terminated or truncated
+    stats = EpisodeStats(ret, cost, steps, triggered / steps, time.perf_counter() - t_start,
+                         float(np.median(latencies) * 1e3) if latencies else float("nan"))
+    return {k: np.asarray(v, np.float32) for k, v in ep.items()}, stats
+
+
+class Trainer:
+    def __init__(self, cfg: CASEConfig, out_dir: str | Path, show_progress: bool = True,
+                 tensorboard: bool = True):
+        self.cfg = cfg.validate()
+        self.spec = get_spec(cfg.train.task)
+        self.out_dir = Path(out_dir)
+        self.env = make(cfg.train.task)
+        obs_dim = self.env.observation_space.shape[0]
+        act_space = self.env.action_space
+        if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
+            raise ValueError(f"task {cfg.train.task!r} has action box [{act_space.low}, "
+                             f"{act_space.high}]; CASE needs a [-1, 1] box (rescale the env)")
+        act_dim = act_space.shape[0]
+        self.eps_safe = cfg.filter.eps_safe if cfg.filter.eps_safe is not None \
+            else self.spec.eps_safe
+        self.cost_limit = cfg.actor.cost_limit if cfg.actor.cost_limit is not None \
+            else self.spec.cost_limit
+        self.agent = CASEAgent(cfg, obs_dim, act_dim, jax.random.PRNGKey(cfg.train.seed),
+                               self.eps_safe, self.cost_limit)
+        self.buffer = ReplayBuffer(cfg.train.buffer_capacity, obs_dim, act_dim,
+                                   cfg.model.ensemble_size,
+                                   np.random.default_rng(cfg.train.seed))
+        self.episode, self.env_steps, self.wall_time = 0, 0, 0.0
+        self.show_progress = show_progress
+        self.tensorboard = tensorboard
+
+    def episode_seed(self) -> int:
+        # every episode's initial state is a function of (seed, episode): resumable
+        return int(np.random.SeedSequence([self.cfg.train.seed, self.episode]).generate_state(1)[0])
+
+    def train(self, resume: bool = False) -> Path:
+        from case_rl.training import checkpoint
+
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        if resume:
+            if not checkpoint.maybe_resume(self):
+                raise FileNotFoundError(f"{self.out_dir}: no checkpoint to resume from")
+        elif checkpoint.find(self.out_dir) is not None:
+            raise FileExistsError(f"{self.out_dir} already holds a run; continue it with "
+                                  f"'case-rl train --resume {self.out_dir}' or choose a new --out")
+        logger = RunLogger(self.out_dir, METRIC_COLUMNS, self.cfg, self.tensorboard,
+                           resume_rows=self.episode)
+        progress = logger.progress(self.cfg.train.total_steps, self.env_steps,
+                                   self.show_progress)
+        try:
+            with progress:
+                while self.env_steps < self.cfg.train.total_steps:
+                    row = self.train_episode()
+                    logger.write(row)
+                    progress.advance(row)
+                    if self.episode % self.cfg.train.checkpoint_every == 0:
+                        checkpoint.save(self)
+        except KeyboardInterrupt:
+            checkpoint.save(self)
+            logger.close()
+            raise
+        checkpoint.save(self)
+        checkpoint.save_final_params(self.agent, self.out_dir / "final_params.eqx")
+        logger.close()
+        return self.out_dir
+
+    def train_episode(self) -> dict:
+        t0 = time.perf_counter()
+        transitions, stats = run_episode(self.env, self.agent, self.episode_seed())
+        self.buffer.add_episode(transitions)
+        self.episode += 1
+        self.env_steps += stats.episode_length
+        upd = {"time_model": 0.0, "time_critics": 0.0, "time_actor": 0.0,
+               "lagrange_multiplier": float(self.agent.params.lagrange)}
+        if self.episode >= max(self.cfg.train.warmup_episodes, 1):
+            upd.update(self.agent.update(self.buffer))
+        self.wall_time += time.perf_counter() - t0
+        row = {
+            "episode": self.episode, "env_steps": self.env_steps,
+            "episode_return": stats.episode_return, "episode_cost": stats.episode_cost,
+            "episode_length": stats.episode_length, "violation_rate": stats.violation_rate,
+            "filter_rate": stats.filter_rate, "wall_time": self.wall_time,
+            "time_acting": stats.time_acting, "filter_latency_ms": stats.filter_latency_ms,
+        }
+        for k in METRIC_COLUMNS:
+            if k not in row:
+                row[k] = upd.get(k, float("nan"))
+        return row
