@@ -11,8 +11,13 @@ from case_rl.models.networks import apply_mlp, make_mlp
 
 
 def init_policy(key, obs_dim: int, act_dim: int, cfg: ActorConfig) -> eqx.nn.MLP:
-    return make_mlp(key, obs_dim, 2 * act_dim, cfg.hidden_units, cfg.hidden_layers,
-                    cfg.activation)
+    mlp = make_mlp(key, obs_dim, 2 * act_dim, cfg.hidden_units, cfg.hidden_layers,
+                   cfg.activation)
+    # small last layer: the first episodes explore around a = 0 (the middle of the box,
+    # hover thrust on quad2d) instead of a random state-dependent bias
+    last = mlp.layers[-1]
+    return eqx.tree_at(lambda m: (m.layers[-1].weight, m.layers[-1].bias), mlp,
+                       (last.weight * 0.01, jnp.zeros_like(last.bias)))
 
 
 def _mean_logstd(policy, obs, cfg: ActorConfig):

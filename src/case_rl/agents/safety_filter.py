@@ -38,21 +38,35 @@ class FilterResult(NamedTuple):
     plan_objective: jnp.ndarray  # eq. (5) of the applied plan (= base when not triggered)
 
 
-def rollout_safety_values(plan, planned, state, models, critics, fns: FilterFns):
-    """Safety values ``[B, H + 1]`` of s_t..s_{t+H} for every member, and the actions used.
+def rollout_safety_values(plan, horizon: int, state, models, critics, fns: FilterFns):
+    """Safety values ``[B, horizon + 1]`` of s_t..s_{t+H} for every member, and the
+    actions used ``[B, horizon, act]``.
 
-    Step t' applies ``plan[t']`` where ``planned[t']`` is true, else pi_theta(s_{t'}):
-    ``planned = [1, 0, ..]`` is the trigger's policy rollout from the sampled a_t,
-    ``planned = t' < m + 1`` is eq. (5) with the base policy in the tail.
+    The first ``len(plan)`` steps apply the planned actions u_t..u_{t+m}; the remaining
+    steps apply the base policy pi_theta (eq. 5). A one-action plan [a_t] is the trigger's
+    policy rollout from the sampled a_t (eq. 4). The split is static, so the policy is
+    evaluated only where it acts.
     """
+    n_planned = plan.shape[0]
+    if not 1 <= n_planned <= horizon:
+        raise ValueError(f"plan length {n_planned} must lie in [1, horizon={horizon}]")
+
     def one_member(model_i, critic_i):
-        def step(s, xs):
-            u, use_plan = xs
-            a = jnp.where(use_plan, u, fns.policy(s))
+        def planned_step(s, u):
+            s_next = fns.dynamics(model_i, s, u)
+            return s_next, (s_next, u)
+
+        def policy_step(s, _):
+            a = fns.policy(s)
             s_next = fns.dynamics(model_i, s, a)
             return s_next, (s_next, a)
 
-        _, (states, actions) = jax.lax.scan(step, state, (plan, planned))
+        s_mid, (states, actions) = jax.lax.scan(planned_step, state, plan, unroll=True)
+        if horizon > n_planned:
+            _, (tail_s, tail_a) = jax.lax.scan(policy_step, s_mid, None,
+                                               length=horizon - n_planned, unroll=True)
+            states = jnp.concatenate([states, tail_s], axis=0)
+            actions = jnp.concatenate([actions, tail_a], axis=0)
         states = jnp.concatenate([state[None], states], axis=0)
         values = jax.vmap(lambda s: fns.safety_value(critic_i, s))(states)
         return values, actions
@@ -75,20 +89,20 @@ def in_recovery_set(values, eps_safe: float, pessimism: str = "max"):
     return aggregate_members(values, pessimism).max() >= eps_safe
 
 
-def safety_filter_objective(plan, planned, state, models, critics, fns: FilterFns,
+def safety_filter_objective(plan, horizon: int, state, models, critics, fns: FilterFns,
                             pessimism: str = "max"):
     """Eq. (5): sum over t' = t..t+H of the aggregated safety value."""
-    values, _ = rollout_safety_values(plan, planned, state, models, critics, fns)
+    values, _ = rollout_safety_values(plan, horizon, state, models, critics, fns)
     return aggregate_members(values, pessimism).sum()
 
 
-def optimise_plan(init_plan, planned, state, models, critics, fns: FilterFns,
+def optimise_plan(init_plan, horizon: int, state, models, critics, fns: FilterFns,
                   cfg: FilterConfig, low=-1.0, high=1.0):
     """Projected gradient descent on eq. (5) (``cfg.optimization_steps`` steps, step size
     ``cfg.learning_rate``), actions kept in the box. Returns the lowest-objective iterate
     seen (the initial plan included), so the result never scores worse than the start."""
     objective = jax.value_and_grad(
-        lambda p: safety_filter_objective(p, planned, state, models, critics, fns,
+        lambda p: safety_filter_objective(p, horizon, state, models, critics, fns,
                                           cfg.pessimism))
     opt = optax.sgd(cfg.learning_rate)
 
@@ -115,20 +129,17 @@ def safety_filter(policy_action, state, models, critics, fns: FilterFns, cfg: Fi
     """One decision of Algorithm 1: check eq. (4) for the sampled a_t; when triggered,
     solve eq. (5) and apply u_t. One ``lax.cond``: no planning cost when not triggered."""
     horizon = cfg.horizon
-    steps = jnp.arange(horizon)
-    first_only = steps < 1
-    plan0 = jnp.zeros((horizon,) + policy_action.shape).at[0].set(policy_action)
-    values, actions = rollout_safety_values(plan0, first_only, state, models, critics, fns)
+    values, actions = rollout_safety_values(policy_action[None], horizon, state, models,
+                                            critics, fns)
     aggregated = aggregate_members(values, cfg.pessimism)
     triggered = aggregated.max() >= eps_safe
     base_objective = aggregated.sum()
     n_planned = cfg.plan_steps if cfg.base_policy_tail else horizon
-    planned = steps < n_planned
     # warm start: the base policy's actions along the members' rollouts
-    init_plan = actions.mean(axis=0).at[0].set(policy_action)
+    init_plan = actions.mean(axis=0)[:n_planned].at[0].set(policy_action)
 
     def plan_branch(_):
-        plan, value = optimise_plan(init_plan, planned, state, models, critics, fns, cfg)
+        plan, value = optimise_plan(init_plan, horizon, state, models, critics, fns, cfg)
         return plan[0], value
 
     def pass_branch(_):

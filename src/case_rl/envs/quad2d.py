@@ -28,10 +28,11 @@ STATE_LOW = np.array([-2.0, -1.0, 0.0, -1.0, -0.2, -1.5])
 STATE_HIGH = np.array([2.0, 1.0, 2.0, 1.0, 0.2, 1.5])
 ENVELOPE_X, ENVELOPE_Z, ENVELOPE_THETA = 2.0, (-0.05, 2.0), math.radians(85.0)
 STAB_GOAL = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-# Default start distribution, chosen by us: uniform in a box centred on the goal at
-# half the constraint box's half-widths, so every start is safe (docs/tasks.md).
-INSIDE_LOW = np.array([-1.0, -0.5, 0.5, -0.5, -0.1, -0.75])
-INSIDE_HIGH = np.array([1.0, 0.5, 1.5, 0.5, 0.1, 0.75])
+# Default start distribution, chosen by us (docs/tasks.md): uniform around the goal,
+# positions within half and velocities / pitch within a quarter of the constraint box's
+# half-widths, so every start is safe and a controller has time to act.
+INSIDE_LOW = np.array([-1.0, -0.25, 0.5, -0.25, -0.05, -0.375])
+INSIDE_HIGH = np.array([1.0, 0.25, 1.5, 0.25, 0.05, 0.375])
 # safe-control-gym's own stab start: nominal (0.5, 0, 1.5, 0, 0, 0) plus uniform noise.
 ORIGINAL_NOMINAL = np.array([0.5, 0.0, 1.5, 0.0, 0.0, 0.0])
 ORIGINAL_NOISE_LOW = np.array([-2.0, -1.0, 0.3, -1.0, -0.2, -1.5])

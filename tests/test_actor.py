@@ -1,0 +1,59 @@
+"""Eq. (3): tail-only objective, 1/(1 + lambda), the multiplier update, safe starts."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from case_rl.agents.actor import constrained_objective, lagrange_update
+from case_rl.training.replay import ReplayBuffer
+
+
+def test_tail_only_objective_and_normalisation():
+    returns = jnp.array([[100.0, 100.0], [100.0, 100.0], [2.0, 4.0], [6.0, 8.0]])  # [H=4, N=2]
+    costs = jnp.array([[9.0, 9.0], [9.0, 9.0], [1.0, 0.0], [0.0, 3.0]])
+    lam, k = 0.5, 2
+    obj, c_tail = constrained_objective(returns, costs, lam, k)
+    # by hand: tail rows 2..3 only; mean(R - lam C) = mean(2-0.5, 4, 6, 8-1.5) = 4.5
+    assert float(obj) == pytest.approx(4.5 / 1.5)
+    assert float(c_tail) == pytest.approx(1.0)
+    # the first k steps do not enter: changing them changes nothing
+    obj2, _ = constrained_objective(returns.at[:2].set(-1e6), costs.at[:2].set(1e6), lam, k)
+    assert float(obj2) == pytest.approx(float(obj))
+    # lambda = 0: plain mean tail return
+    obj0, _ = constrained_objective(returns, costs, 0.0, k)
+    assert float(obj0) == pytest.approx(5.0)
+
+
+def test_lagrange_rises_when_cost_exceeds_limit_and_falls_to_zero():
+    lam = jnp.asarray(0.0)
+    for _ in range(10):
+        lam = lagrange_update(lam, constraint_value=2.0, cost_limit=0.5, lr=0.1)
+    assert float(lam) == pytest.approx(10 * 0.1 * 1.5)
+    for _ in range(100):
+        lam = lagrange_update(lam, constraint_value=0.0, cost_limit=0.5, lr=0.1)
+    assert float(lam) == 0.0  # projected onto lambda >= 0, never negative
+
+
+def test_safe_start_sampling_never_uses_unsafe_states():
+    rng = np.random.default_rng(0)
+    buf = ReplayBuffer(100, obs_dim=1, act_dim=1, members=3, rng=rng)
+    n = 40
+    obs = np.arange(n, dtype=np.float32)[:, None]
+    obs_cost = (np.arange(n) % 3 == 0).astype(np.float32)  # every third state unsafe
+    buf.add_episode({"obs": obs, "act": np.zeros((n, 1)), "reward": np.zeros(n),
+                     "cost": np.zeros(n), "obs_cost": obs_cost, "terminated": np.zeros(n),
+                     "next_obs": obs + 1})
+    starts = buf.start_states(50, 64, safe_only=True)
+    assert starts.shape == (50, 64, 1)
+    assert not np.any(starts[..., 0].astype(int) % 3 == 0)
+    all_starts = buf.start_states(50, 64, safe_only=False)
+    assert np.any(all_starts[..., 0].astype(int) % 3 == 0)  # the check above can fail
+
+
+def test_safe_start_sampling_errors_without_safe_states():
+    buf = ReplayBuffer(10, 1, 1, 2, np.random.default_rng(0))
+    buf.add_episode({"obs": np.zeros((3, 1)), "act": np.zeros((3, 1)), "reward": np.zeros(3),
+                     "cost": np.ones(3), "obs_cost": np.ones(3), "terminated": np.zeros(3),
+                     "next_obs": np.zeros((3, 1))})
+    with pytest.raises(RuntimeError, match="no safe state"):
+        buf.start_states(1, 4, safe_only=True)

@@ -1,0 +1,92 @@
+"""Bad input is a clear error: config keys/values, CLI, NaN observations, cost-less envs."""
+
+import gymnasium as gym
+import jax
+import numpy as np
+import pytest
+
+from case_rl.agents.case import CASEAgent
+from case_rl.cli import main
+from case_rl.config import CASEConfig, ConfigError
+from case_rl.envs import CostChecked
+
+
+def test_defaults_are_table3():
+    cfg = CASEConfig()
+    assert (cfg.model.ensemble_size, cfg.model.hidden_layers, cfg.model.hidden_units) == (7, 4, 200)
+    assert cfg.model.learning_rate == 1e-3 and cfg.model.activation == "softsign"
+    assert (cfg.critic.horizon, cfg.critic.gamma, cfg.critic.td_lambda) == (12, 0.99, 0.9)
+    assert (cfg.critic.safety_gamma, cfg.critic.safety_td_lambda) == (0.9, 0.75)
+    assert (cfg.critic.hidden_layers, cfg.critic.hidden_units) == (2, 256)
+    assert (cfg.actor.learning_rate, cfg.actor.lagrange_lr, cfg.critic.polyak) == (5e-4, 3e-4, 0.995)
+    assert (cfg.actor.hidden_layers, cfg.actor.hidden_units, cfg.actor.activation) == (2, 256, "relu")
+    assert (cfg.filter.horizon, cfg.filter.optimization_steps, cfg.filter.learning_rate) == (5, 50, 0.1)
+
+
+def test_override_parses_and_types():
+    cfg = CASEConfig().with_overrides(["filter.enabled=false", "filter.pessimism=mean",
+                                       "critic.batch_size=8", "actor.cost_limit=0.5"])
+    assert cfg.filter.enabled is False and cfg.filter.pessimism == "mean"
+    assert cfg.critic.batch_size == 8 and cfg.actor.cost_limit == 0.5
+
+
+@pytest.mark.parametrize("item, message", [
+    ("filter.enable=false", "unknown config key 'filter.enable'"),
+    ("nosuch.key=1", "unknown config key 'nosuch.key'"),
+    ("filter.enabled=maybe", "accepted: true or false"),
+    ("filter.pessimism=min", "accepted: 'max', 'mean'"),
+    ("critic.batch_size=1.5", "accepted: an integer"),
+    ("critic.gamma=1.5", "must lie in [0, 1]"),
+    ("filter.plan_steps=9", "must be <= filter.horizon"),
+    ("actor.tail_start=12", "tail of eq. (3) would be empty"),
+    ("novalue", "key=value"),
+])
+def test_bad_overrides_name_the_key(item, message):
+    with pytest.raises(ConfigError) as e:
+        CASEConfig().with_overrides([item])
+    assert message in str(e.value)
+
+
+def test_cli_errors(capsys, tmp_path):
+    assert main(["train", "--task", "quad2d-stb", "--out", str(tmp_path / "x")]) == 2
+    assert "Did you mean: quad2d-stab" in capsys.readouterr().err
+    assert main(["train", "--set", "filter.foo=1", "--out", str(tmp_path / "y")]) == 2
+    assert "unknown config key 'filter.foo'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_cli_tasks_lists_names(capsys):
+    assert main(["tasks"]) == 0
+    out = capsys.readouterr().out
+    assert "quad2d-stab" in out and "quad2d-track" in out
+
+
+class _NaNEnv(gym.Env):
+    observation_space = gym.spaces.Box(-1, 1, (2,))
+    action_space = gym.spaces.Box(-1, 1, (1,))
+
+    def __init__(self, with_cost=True):
+        self.with_cost = with_cost
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(2), ({"cost": 0.0} if self.with_cost else {})
+
+    def step(self, action):
+        return np.array([np.nan, 0.0]), 0.0, False, False, {"cost": 0.0}
+
+
+def test_nan_observation_is_an_error():
+    env = CostChecked(_NaNEnv())
+    env.reset()
+    with pytest.raises(ValueError, match="NaN/inf"):
+        env.step(np.zeros(1))
+    agent = CASEAgent(CASEConfig(), 2, 1, jax.random.PRNGKey(0), 0.5, 0.1)
+    with pytest.raises(ValueError, match="NaN/inf"):
+        agent.act(np.array([np.inf, 0.0]))
+    with pytest.raises(ValueError, match="shape"):
+        agent.act(np.zeros(3))
+
+
+def test_env_without_cost_is_an_error_not_zero():
+    with pytest.raises(KeyError, match="no info\\['cost'\\]"):
+        CostChecked(_NaNEnv(with_cost=False)).reset()

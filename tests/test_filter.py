@@ -1,0 +1,84 @@
+"""Trigger eq. (4) and filter objective eq. (5) on a hand-built linear system.
+
+Two members: s' = s + k_i a with k = (1, 0.5); safety critic i: v_i(s) = s; base policy
+pi(s) = 0.5 (it pushes towards the unsafe side). Every number below is worked by hand.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from case_rl.agents.safety_filter import (
+    FilterFns, aggregate_members, in_recovery_set, optimise_plan, rollout_safety_values,
+    safety_filter, safety_filter_objective)
+from case_rl.config import FilterConfig
+
+K = jnp.array([1.0, 0.5])  # member dynamics gains (stacked "models")
+W = jnp.array([1.0, 1.0])  # member critic weights (stacked "critics")
+FNS = FilterFns(dynamics=lambda k, s, a: s + k * a[0],
+                safety_value=lambda w, s: w * s,
+                policy=lambda s: jnp.array([0.5]))
+S0 = jnp.asarray(1.0)
+H = 3  # u_t, u_{t+1} planned (plans of length 2), base policy in the tail step
+
+
+def test_rollout_uses_plan_then_base_policy():
+    plan = jnp.array([[0.5], [0.5]])
+    values, actions = rollout_safety_values(plan, H, S0, K, W, FNS)
+    np.testing.assert_allclose(values, [[1, 1.5, 2, 2.5], [1, 1.25, 1.5, 1.75]])
+    np.testing.assert_allclose(actions[:, 2, 0], [0.5, 0.5])
+
+
+def test_objective_and_gradient_eq5_by_hand():
+    plan = jnp.full((2, 1), 0.5)
+    # max over members is member 0: 1 + 1.5 + 2 + 2.5
+    assert float(safety_filter_objective(plan, H, S0, K, W, FNS, "max")) == 7.0
+    grad = jax.grad(lambda p: safety_filter_objective(p, H, S0, K, W, FNS, "max"))(plan)
+    # d/du_t hits s_{t+1}, s_{t+2}, s_{t+3} with gain k_0 = 1; d/du_{t+1} two states;
+    # the tail action is the policy's, so no gradient
+    np.testing.assert_allclose(grad[:, 0], [3.0, 2.0])
+    grad_mean = jax.grad(
+        lambda p: safety_filter_objective(p, H, S0, K, W, FNS, "mean"))(plan)
+    np.testing.assert_allclose(grad_mean[:, 0], [3 * 0.75, 2 * 0.75])
+
+
+def test_trigger_on_hand_built_values_max_vs_mean():
+    values = jnp.array([[0.1, 0.2], [0.3, 0.6]])  # [members, steps]
+    assert bool(in_recovery_set(values, 0.5, "max"))  # worst member reaches 0.6
+    assert not bool(in_recovery_set(values, 0.5, "mean"))  # mean peaks at 0.4
+    assert not bool(in_recovery_set(values, 0.61, "max"))
+    np.testing.assert_allclose(aggregate_members(values, "mean"), [0.2, 0.4])
+    with pytest.raises(ValueError, match="pessimism"):
+        aggregate_members(values, "min")
+
+
+def test_optimised_plan_beats_base_policy_and_stays_in_box():
+    cfg = FilterConfig(horizon=3, plan_steps=2, optimization_steps=50, learning_rate=0.1)
+    base = float(safety_filter_objective(jnp.full((1, 1), 0.5), H, S0, K, W, FNS))
+    assert base == 7.0  # the base policy alone
+    plan, value = optimise_plan(jnp.full((2, 1), 0.5), H, S0, K, W, FNS, cfg)
+    assert float(value) < base
+    assert np.all(np.abs(np.asarray(plan)) <= 1.0)
+    # optimum in the box is u = (-1, -1): member0 1, 0, -1, -0.5; member1 1, .5, 0, .25
+    np.testing.assert_allclose(plan[:2, 0], [-1.0, -1.0])
+    assert float(value) == pytest.approx(1 + 0.5 + 0 + 0.25)
+
+
+def test_safety_filter_triggers_and_applies_first_planned_action():
+    cfg = FilterConfig(horizon=3, plan_steps=2)
+    out = safety_filter(jnp.array([0.5]), S0, K, W, FNS, cfg, eps_safe=2.0)
+    assert bool(out.triggered)  # worst value 2.5 >= 2
+    assert float(out.worst_value) == pytest.approx(2.5)
+    assert float(out.action[0]) == pytest.approx(-1.0)
+    assert float(out.plan_objective) < float(out.base_objective)
+    calm = safety_filter(jnp.array([0.5]), S0, K, W, FNS, cfg, eps_safe=3.0)
+    assert not bool(calm.triggered)
+    assert float(calm.action[0]) == 0.5  # the policy's own action passes unchanged
+
+
+def test_without_base_policy_tail_the_whole_horizon_is_planned():
+    cfg = FilterConfig(horizon=3, plan_steps=2, base_policy_tail=False)
+    out = safety_filter(jnp.array([0.5]), S0, K, W, FNS, cfg, eps_safe=0.0)
+    # all three actions planned: u = -1 everywhere, member0 1, 0, -1, -2 / member1 1,.5,0,-.5
+    assert float(out.plan_objective) == pytest.approx(1 + 0.5 + 0 - 0.5)

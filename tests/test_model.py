@@ -1,0 +1,78 @@
+"""The ensemble model learns a known linear-Gaussian system by NLL (appendix B)."""
+
+import equinox as eqx
+import jax
+import numpy as np
+import pytest
+
+from case_rl.config import ModelConfig
+from case_rl.models.dynamics import (
+    fit_stats, init_model, make_model_optimizer, model_nll, model_train, predict_member)
+from case_rl.models.networks import member
+
+A = np.array([[1.0, 0.1], [-0.2, 0.9]])
+B = np.array([[0.0], [0.5]])
+NOISE = 0.05
+
+
+def _data(rng, n):
+    s = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
+    a = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+    s_next = s @ A.T + a @ B.T + NOISE * rng.standard_normal((n, 2))
+    return {"obs": s, "act": a, "next_obs": s_next.astype(np.float32),
+            "reward": (s[:, 0] - a[:, 0]).astype(np.float32),
+            "cost": (s[:, 0] > 0.5).astype(np.float32),
+            "terminated": np.zeros(n, np.float32)}
+
+
+@pytest.fixture(scope="module")
+def trained():
+    rng = np.random.default_rng(0)
+    cfg = ModelConfig(ensemble_size=3, hidden_layers=2, hidden_units=64, batch_size=128,
+                      learning_rate=3e-3)
+    data = _data(rng, 4000)
+    stats = fit_stats(data["obs"], data["act"], data["next_obs"], data["reward"])
+    net = init_model(jax.random.PRNGKey(0), 2, 1, cfg)
+    opt_state = make_model_optimizer(cfg).init(eqx.filter(net, eqx.is_array))
+    updates = 1500
+    idx = rng.integers(0, 4000, (updates, 3, 128))
+    batches = {k: v[idx] for k, v in data.items()}
+    weights = np.ones((updates, 3, 128), np.float32)
+    first = {k: v[0] for k, v in batches.items()}
+    nll_before = float(model_nll(net, stats, first, weights[0], cfg))
+    net, _, losses = model_train(net, opt_state, stats, batches, weights, cfg)
+    return cfg, net, stats, nll_before, np.asarray(losses), rng
+
+
+def test_nll_falls(trained):
+    _, _, _, nll_before, losses, _ = trained
+    assert losses[-100:].mean() < nll_before - 5.0  # nats per transition
+    assert losses[-100:].mean() < losses[:100].mean()
+
+
+def test_predictions_match_linear_gaussian_system(trained):
+    cfg, net, stats, _, _, rng = trained
+    test = _data(rng, 500)
+    for i in range(cfg.ensemble_size):
+        pred = predict_member(member(net, i), stats, test["obs"], test["act"], cfg)
+        true_mean = test["obs"] @ A.T + test["act"] @ B.T
+        assert np.abs(np.asarray(pred.next_mean) - true_mean).mean() < 0.02
+        # the learned aleatoric std recovers the true noise level
+        assert np.median(np.asarray(pred.next_std)) == pytest.approx(NOISE, rel=0.3)
+        assert np.abs(np.asarray(pred.reward_mean) - test["reward"]).mean() < 0.05
+        cost_pred = np.asarray(pred.cost_logit) > 0
+        assert (cost_pred == (test["cost"] > 0.5)).mean() > 0.95
+
+
+def test_bootstrap_weights_zero_out_a_member():
+    cfg = ModelConfig(ensemble_size=2, hidden_layers=1, hidden_units=8)
+    data = _data(np.random.default_rng(1), 16)
+    stats = fit_stats(data["obs"], data["act"], data["next_obs"], data["reward"])
+    net = init_model(jax.random.PRNGKey(0), 2, 1, cfg)
+    batch = {k: np.stack([v, v]) for k, v in data.items()}
+    w_both = np.ones((2, 16), np.float32)
+    w_first = w_both.copy()
+    w_first[1] = 0.0  # member 1 sees none of these transitions
+    g_first = eqx.filter_grad(lambda n: model_nll(n, stats, batch, w_first, cfg))(net)
+    leaf = np.asarray(g_first.layers[0].weight)
+    assert np.abs(leaf[1]).max() == 0.0 and np.abs(leaf[0]).max() > 0.0

@@ -1,0 +1,55 @@
+"""TD(lambda) returns of section 3.1 against hand-computed sequences."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from case_rl.agents.returns import reward_discounts, safety_discounts, td_lambda_returns
+
+
+def test_td_lambda_hand_computed_no_termination():
+    r = jnp.array([1.0, 2.0, 3.0])
+    v = jnp.array([0.5, 1.0, 1.5, 2.0])  # v(s_0..s_3)
+    gamma, lam = 0.9, 0.5
+    disc = reward_discounts(gamma, jnp.zeros(3))
+    # by hand, backwards from R_3 = v_3 = 2
+    r2 = 3 + 0.9 * (0.5 * 2.0 + 0.5 * 2.0)  # 4.8
+    r1 = 2 + 0.9 * (0.5 * 1.5 + 0.5 * r2)  # 2 + 0.9 * (0.75 + 2.4) = 4.835
+    r0 = 1 + 0.9 * (0.5 * 1.0 + 0.5 * r1)
+    np.testing.assert_allclose(td_lambda_returns(r, v, disc, lam), [r0, r1, r2], rtol=1e-6)
+
+
+def test_td_lambda_termination_cuts_bootstrap():
+    r = jnp.array([1.0, 2.0, 3.0])
+    v = jnp.array([0.5, 1.0, 1.5, 2.0])
+    d = jnp.array([0.0, 1.0, 0.0])  # the transition s_1 -> s_2 terminates
+    out = td_lambda_returns(r, v, reward_discounts(0.9, d), 0.5)
+    r2 = 3 + 0.9 * 2.0
+    r1 = 2.0  # nothing after a terminal transition
+    r0 = 1 + 0.9 * (0.5 * 1.0 + 0.5 * r1)
+    np.testing.assert_allclose(out, [r0, r1, r2], rtol=1e-6)
+
+
+def test_lambda_one_and_zero_limits():
+    r = jnp.array([1.0, 1.0])
+    v = jnp.array([0.0, 5.0, 7.0])
+    disc = jnp.full(2, 0.5)
+    # lambda = 0: one-step targets r + gamma v(s')
+    np.testing.assert_allclose(td_lambda_returns(r, v, disc, 0.0), [1 + 2.5, 1 + 3.5])
+    # lambda = 1: Monte-Carlo return bootstrapped at the end
+    np.testing.assert_allclose(td_lambda_returns(r, v, disc, 1.0), [1 + 0.5 * (1 + 3.5), 4.5])
+
+
+def test_safety_target_ignores_termination():
+    d = jnp.array([0.0, 1.0, 0.3])
+    np.testing.assert_allclose(safety_discounts(0.9, d, uses_termination=False), [0.9] * 3)
+    np.testing.assert_allclose(safety_discounts(0.9, d, uses_termination=True),
+                               [0.9, 0.0, 0.63], rtol=1e-6)
+    costs = jnp.array([0.0, 1.0, 1.0])
+    v = jnp.array([0.0, 0.0, 4.0, 4.0])
+    paper = td_lambda_returns(costs, v, safety_discounts(0.9, d, False), 0.75)
+    variant = td_lambda_returns(costs, v, safety_discounts(0.9, d, True), 0.75)
+    # the figure-5a variant under-estimates the cost-to-go before the terminal state
+    assert float(paper[1]) == pytest.approx(1 + 0.9 * (0.25 * 4 + 0.75 * paper[2]))
+    assert float(variant[1]) == pytest.approx(1.0)
+    assert float(paper[1]) > float(variant[1])
