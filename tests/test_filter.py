@@ -53,8 +53,10 @@ def test_trigger_on_hand_built_values_max_vs_mean():
         aggregate_members(values, "min")
 
 
-def test_optimised_plan_beats_base_policy_and_stays_in_box():
-    cfg = FilterConfig(horizon=3, plan_steps=2, optimization_steps=50, learning_rate=0.1)
+@pytest.mark.parametrize("optimizer", ["sgd", "adam"])
+def test_optimised_plan_beats_base_policy_and_stays_in_box(optimizer):
+    cfg = FilterConfig(horizon=3, plan_steps=2, optimization_steps=50, learning_rate=0.1,
+                       optimizer=optimizer)
     base = float(safety_filter_objective(jnp.full((1, 1), 0.5), H, S0, K, W, FNS))
     assert base == 7.0  # the base policy alone
     plan, value = optimise_plan(jnp.full((2, 1), 0.5), H, S0, K, W, FNS, cfg)

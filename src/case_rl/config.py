@@ -113,6 +113,9 @@ class FilterConfig:
     plan_steps: int = 3  # not in paper
     optimization_steps: int = 50
     learning_rate: float = 0.1
+    # update rule of the 50 steps on eq. (5); "adam" moves each action by about
+    # learning_rate per step whatever the gradient's scale (docs/configuration.md)
+    optimizer: Literal["sgd", "adam"] = "adam"  # not in paper
     # eps_safe of eq. (4); None = the task's own default (0.5, Table 3).
     eps_safe: float | None = None
     pessimism: Literal["max", "mean"] = "max"

@@ -98,9 +98,11 @@ def maybe_resume(trainer) -> bool:
     if ckpt is None:
         return False
     state = _validate(ckpt)
-    if state["config"] != trainer.cfg.to_dict():
-        diff = [f"{s}.{k}" for s, sec in state["config"].items() for k, v in sec.items()
-                if trainer.cfg.to_dict()[s].get(k) != v]
+    current = trainer.cfg.to_dict()
+    # total_steps may grow on resume (to extend a run); everything else must match
+    diff = [f"{s}.{k}" for s, sec in state["config"].items() for k, v in sec.items()
+            if current[s].get(k) != v and f"{s}.{k}" != "train.total_steps"]
+    if diff:
         raise CheckpointError(f"{ckpt}: saved with a different config (keys {diff}); resume "
                               "with the run's own config or use a new --out directory")
     agent = trainer.agent

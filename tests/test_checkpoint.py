@@ -1,0 +1,78 @@
+"""Checkpoints: a run killed with SIGKILL resumes to the same metrics; damage is rejected."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from case_rl.config import CASEConfig
+from case_rl.training.checkpoint import CheckpointError
+from case_rl.training.trainer import Trainer
+
+TINY = ["model.ensemble_size=2", "model.hidden_units=16", "model.hidden_layers=2",
+        "model.updates_per_episode=5", "critic.hidden_units=16", "actor.hidden_units=16",
+        "critic.batch_size=8", "actor.batch_size=8", "train.updates_per_episode=2",
+        "filter.optimization_steps=3", "train.checkpoint_every=1"]
+
+
+def _rows(path: Path) -> list[dict]:
+    with (path / "metrics.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def _cmd(out: Path, steps: int, resume: bool = False) -> list[str]:
+    base = [sys.executable, "-m", "case_rl.cli", "train", "--quiet", "--steps", str(steps)]
+    if resume:
+        return base + ["--resume", str(out)]
+    return base + ["--out", str(out), "--seed", "3"] + sum((["--set", s] for s in TINY), [])
+
+
+DETERMINISTIC = ["episode", "env_steps", "episode_return", "episode_cost", "violation_rate",
+                 "filter_rate", "lagrange_multiplier", "model_nll", "value_loss"]
+
+
+def test_sigkill_then_resume_matches_uninterrupted(tmp_path):
+    steps = 600
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    subprocess.run(_cmd(full, steps), check=True, timeout=600)
+    proc = subprocess.Popen(_cmd(killed, steps))
+    deadline = time.time() + 300
+    while time.time() < deadline:  # kill once a checkpoint beyond episode 2 exists
+        if (killed / "metrics.csv").exists() and len(_rows(killed)) >= 3:
+            break
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    n_before = len(_rows(killed))
+    assert n_before < len(_rows(full)), "the run finished before it could be killed"
+    subprocess.run(_cmd(killed, steps, resume=True), check=True, timeout=600)
+    a, b = _rows(full), _rows(killed)
+    assert [r["episode"] for r in b] == [str(i) for i in range(1, len(b) + 1)]  # no duplicates
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b):
+        assert {k: ra[k] for k in DETERMINISTIC} == {k: rb[k] for k in DETERMINISTIC}
+
+
+def test_truncated_checkpoint_is_rejected(tmp_path):
+    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=60"])
+    Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train()
+    agent_file = tmp_path / "checkpoint" / "agent.eqx"
+    agent_file.write_bytes(agent_file.read_bytes()[: agent_file.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match="agent.eqx.*truncated or damaged"):
+        Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train(resume=True)
+
+
+def test_foreign_directory_and_existing_run(tmp_path):
+    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=60"])
+    (tmp_path / "checkpoint").mkdir()
+    (tmp_path / "checkpoint" / "manifest.json").write_text("not json")
+    with pytest.raises(CheckpointError, match="manifest.json: not valid JSON"):
+        Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train(resume=True)
+    with pytest.raises(FileExistsError, match="--resume"):
+        Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train()
