@@ -113,16 +113,20 @@ class FilterConfig:
     plan_steps: int = 3  # not in paper
     optimization_steps: int = 50
     learning_rate: float = 0.1
-    # update rule of the 50 steps on eq. (5); "adam" moves each action by about
-    # learning_rate per step whatever the gradient's scale (docs/configuration.md)
-    optimizer: Literal["sgd", "adam"] = "adam"  # not in paper
+    # update rule of the 50 steps on eq. (5): the paper's plain gradient descent, or adam
+    optimizer: Literal["sgd", "adam"] = "sgd"
     # eps_safe of eq. (4); None = the task's own default (0.5, Table 3).
     eps_safe: float | None = None
     pessimism: Literal["max", "mean"] = "max"
     base_policy_tail: bool = True  # false: planned actions over the whole horizon
+    # episodes explored with pi_theta alone before the filter may act: its model and
+    # safety critic are untrained before that
+    warmup_episodes: int = 2  # not in paper
 
     def validate(self) -> None:
         _positive(self, "horizon", "plan_steps", "optimization_steps", "learning_rate")
+        if self.warmup_episodes < 0:
+            raise ConfigError("filter.warmup_episodes must be >= 0")
         if self.plan_steps > self.horizon:
             raise ConfigError(
                 f"filter.plan_steps ({self.plan_steps}) must be <= filter.horizon ({self.horizon})")

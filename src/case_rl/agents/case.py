@@ -56,13 +56,14 @@ def filter_fns(params: CASEParams, cfg: CASEConfig) -> FilterFns:
         policy=lambda s: policy_mean_action(params.policy, s, cfg.actor))
 
 
-def act_step(params: CASEParams, obs, key, cfg: CASEConfig, eps_safe: float, explore: bool):
+def act_step(params: CASEParams, obs, key, cfg: CASEConfig, eps_safe: float, explore: bool,
+             use_filter: bool):
     """Algorithm 1's inner step: a_t ~ pi_theta(s_t); filter when s_t is in S_recovery."""
     if explore:
         a_t, _ = policy_sample(params.policy, obs, key, cfg.actor)
     else:
         a_t = policy_mean_action(params.policy, obs, cfg.actor)
-    if not cfg.filter.enabled:
+    if not (cfg.filter.enabled and use_filter):
         zero = jnp.zeros(())
         return FilterResult(a_t, jnp.zeros((), bool), zero, zero, zero), a_t
     result = safety_filter(a_t, obs, params.model, params.safety, filter_fns(params, cfg),
@@ -141,7 +142,7 @@ class CASEAgent:
         self.key, sub = jax.random.split(self.key)
         return sub
 
-    def act(self, obs: np.ndarray, explore: bool = True):
+    def act(self, obs: np.ndarray, explore: bool = True, use_filter: bool = True):
         """Returns (applied action, policy action, FilterResult) as host values."""
         obs = np.asarray(obs, np.float32)
         if obs.shape != (self.obs_dim,):
@@ -149,7 +150,7 @@ class CASEAgent:
         if not np.all(np.isfinite(obs)):
             raise ValueError(f"observation has NaN/inf entries: {obs}")
         result, a_t = self._act(self.params, jnp.asarray(obs), self._next_key(), self.cfg,
-                                self.eps_safe, explore)
+                                self.eps_safe, explore, use_filter)
         result = jax.device_get(result)
         return (np.asarray(result.action, np.float64), np.asarray(a_t, np.float64), result)
 

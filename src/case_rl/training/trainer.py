@@ -43,7 +43,7 @@ class EpisodeStats:
 
 
 def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
-                on_step: Callable | None = None):
+                use_filter: bool = True, on_step: Callable | None = None):
     """One episode; returns (transitions for D, EpisodeStats)."""
     obs, info = env.reset(seed=seed)
     obs_cost = info["cost"]
@@ -52,7 +52,7 @@ def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
     latencies, t_start, done, steps = [], time.perf_counter(), False, 0
     while not done:
         t0 = time.perf_counter()
-        action, policy_action, result = agent.act(obs, explore=explore)
+        action, policy_action, result = agent.act(obs, explore=explore, use_filter=use_filter)
         dt = time.perf_counter() - t0
         if bool(result.triggered):
             triggered += 1
@@ -133,7 +133,9 @@ class Trainer:
 
     def train_episode(self) -> dict:
         t0 = time.perf_counter()
-        transitions, stats = run_episode(self.env, self.agent, self.episode_seed())
+        use_filter = self.episode >= self.cfg.filter.warmup_episodes
+        transitions, stats = run_episode(self.env, self.agent, self.episode_seed(),
+                                         use_filter=use_filter)
         self.buffer.add_episode(transitions)
         self.episode += 1
         self.env_steps += stats.episode_length
