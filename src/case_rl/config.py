@@ -33,7 +33,7 @@ class ModelConfig:
     activation: Literal["softsign", "relu", "tanh", "silu"] = "softsign"
     learning_rate: float = 1e-3
     batch_size: int = 256  # not in paper
-    updates_per_episode: int = 200  # not in paper
+    updates_per_episode: int = 100  # not in paper
     min_logvar: float = -10.0  # not in paper: soft lower bound of the learned log-variance
     max_logvar: float = 0.5  # not in paper: soft upper bound of the learned log-variance
     weight_decay: float = 1e-5  # not in paper
@@ -140,7 +140,7 @@ class TrainConfig:
     seed: int = 0
     total_steps: int = 7500  # 30 quad2d episodes, about 15 min on 2 CPU cores
     warmup_episodes: int = 1  # episodes collected before the first update
-    updates_per_episode: int = 50  # critic + actor updates after each episode
+    updates_per_episode: int = 25  # critic + actor updates after each episode
     buffer_capacity: int = 1_000_000
     checkpoint_every: int = 5  # episodes
 
