@@ -41,11 +41,6 @@ def apply_ensemble(ens: eqx.nn.MLP, x: jnp.ndarray) -> jnp.ndarray:
     return eqx.filter_vmap(apply_mlp)(ens, x)
 
 
-def apply_ensemble_shared(ens: eqx.nn.MLP, x: jnp.ndarray) -> jnp.ndarray:
-    """Every member on the same ``x``; output has the ensemble axis first."""
-    return eqx.filter_vmap(apply_mlp, in_axes=(eqx.if_array(0), None))(ens, x)
-
-
 def member(ens, i: int):
     """Member ``i`` of a stacked ensemble, as a single module."""
     arrays, static = eqx.partition(ens, eqx.is_array)
