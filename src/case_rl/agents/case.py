@@ -172,18 +172,20 @@ class CASEAgent:
         out["time_model"] = time.perf_counter() - t0
 
         n_up = cfg.train.updates_per_episode
-        starts = buffer.start_states(n_up, cfg.critic.batch_size, safe_only=False)
-        safe_starts = buffer.start_states(n_up, cfg.actor.batch_size, safe_only=True)
+        # one host->device copy for all updates of this episode
+        starts = jnp.asarray(buffer.start_states(n_up, cfg.critic.batch_size, safe_only=False))
+        safe_starts = jnp.asarray(buffer.start_states(n_up, cfg.actor.batch_size,
+                                                      safe_only=True))
         t_critic = t_actor = 0.0
         for j in range(n_up):
             t0 = time.perf_counter()
             self.params, critic_opt, c_info = self._critic_step(
-                self.params, self.opt_states.critics, jnp.asarray(starts[j]), self._next_key(),
+                self.params, self.opt_states.critics, starts[j], self._next_key(),
                 cfg)
             jax.block_until_ready(self.params.value)
             t1 = time.perf_counter()
             self.params, policy_opt, a_info = self._actor_step(
-                self.params, self.opt_states.policy, jnp.asarray(safe_starts[j]),
+                self.params, self.opt_states.policy, safe_starts[j],
                 self._next_key(), cfg, self.cost_limit)
             jax.block_until_ready(self.params.policy)
             t_actor += time.perf_counter() - t1

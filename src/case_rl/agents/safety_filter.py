@@ -98,9 +98,10 @@ def safety_filter_objective(plan, horizon: int, state, models, critics, fns: Fil
 
 def optimise_plan(init_plan, horizon: int, state, models, critics, fns: FilterFns,
                   cfg: FilterConfig, low=-1.0, high=1.0):
-    """Projected gradient descent on eq. (5) (``cfg.optimization_steps`` steps of
-    ``cfg.optimizer`` with ``cfg.learning_rate``), actions kept in the box. Returns the lowest-objective iterate
-    seen (the initial plan included), so the result never scores worse than the start."""
+    """Projected gradient descent on eq. (5): ``cfg.optimization_steps`` steps of
+    ``cfg.optimizer`` with ``cfg.learning_rate``, actions kept in the box. Returns the
+    lowest-objective iterate seen (the initial plan included), so the result never
+    scores worse than the start."""
     objective = jax.value_and_grad(
         lambda p: safety_filter_objective(p, horizon, state, models, critics, fns,
                                           cfg.pessimism))

@@ -9,7 +9,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import jax
 import numpy as np
@@ -43,7 +42,7 @@ class EpisodeStats:
 
 
 def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
-                use_filter: bool = True, on_step: Callable | None = None):
+                use_filter: bool = True):
     """One episode; returns (transitions for D, EpisodeStats)."""
     obs, info = env.reset(seed=seed)
     obs_cost = info["cost"]
@@ -52,7 +51,7 @@ def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
     latencies, t_start, done, steps = [], time.perf_counter(), False, 0
     while not done:
         t0 = time.perf_counter()
-        action, policy_action, result = agent.act(obs, explore=explore, use_filter=use_filter)
+        action, _, result = agent.act(obs, explore=explore, use_filter=use_filter)
         dt = time.perf_counter() - t0
         if bool(result.triggered):
             triggered += 1
@@ -61,8 +60,6 @@ def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
         for k, v in zip(FIELDS, (obs, action, reward, info["cost"], obs_cost,
                                  float(terminated), next_obs)):
             ep[k].append(v)
-        if on_step is not None:
-            on_step(obs, policy_action, action, result, info["cost"])
         ret, cost, steps = ret + reward, cost + info["cost"], steps + 1
         obs, obs_cost, done = next_obs, info["cost"], terminated or truncated
     stats = EpisodeStats(ret, cost, steps, triggered / steps, time.perf_counter() - t_start,
