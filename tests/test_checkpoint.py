@@ -13,11 +13,8 @@ import pytest
 from case_rl.config import CASEConfig
 from case_rl.training.checkpoint import CheckpointError
 from case_rl.training.trainer import Trainer
+from conftest import TINY
 
-TINY = ["model.ensemble_size=2", "model.hidden_units=16", "model.hidden_layers=2",
-        "model.updates_per_episode=5", "critic.hidden_units=16", "actor.hidden_units=16",
-        "critic.batch_size=8", "actor.batch_size=8", "train.updates_per_episode=2",
-        "filter.optimization_steps=3", "train.checkpoint_every=1"]
 
 
 def _rows(path: Path) -> list[dict]:

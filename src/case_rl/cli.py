@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from case_rl.config import CASEConfig, ConfigError
+from case_rl.training.checkpoint import CheckpointError
 
 
 def _build_config(args) -> CASEConfig:
@@ -64,6 +65,45 @@ def cmd_bench(args) -> int:
     return bench_main(args)
 
 
+def cmd_eval(args) -> int:
+    from case_rl.experiments.evaluate import evaluate, summary
+
+    out = evaluate(args.run_dir, episodes=args.episodes, use_filter=not args.no_filter,
+                   explore=args.explore, seed=args.seed, tag=args.tag, overrides=args.set)
+    print(summary(out))
+    return 0
+
+
+def cmd_plot_episode(args) -> int:
+    from case_rl.experiments.analysis import plot_episode
+
+    for p in plot_episode(args.eval_dir, args.episode, args.out):
+        print(p)
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from case_rl.experiments.analysis import plot_runs
+
+    for p in plot_runs(args.run_dirs, args.out):
+        print(p)
+    return 0
+
+
+def cmd_report(args) -> int:
+    from case_rl.experiments.analysis import format_report, report_rows
+
+    print(format_report(report_rows(args.run_dirs)))
+    return 0
+
+
+def cmd_export(args) -> int:
+    from case_rl.experiments.export import export_agent
+
+    print(export_agent(args.run_dir, args.out, overrides=args.set))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="case-rl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -88,10 +128,45 @@ def main(argv: list[str] | None = None) -> int:
     be.add_argument("--set", action="append", metavar="KEY=VALUE")
     be.set_defaults(func=cmd_bench)
 
+    ev = sub.add_parser("eval", help="evaluation episodes of a saved agent, with telemetry")
+    ev.add_argument("run_dir")
+    ev.add_argument("--episodes", type=int, default=5)
+    ev.add_argument("--no-filter", action="store_true", help="policy alone")
+    ev.add_argument("--explore", action="store_true",
+                    help="sample actions as during training (default: the policy's mean)")
+    ev.add_argument("--seed", type=int, default=1_000_000,
+                    help="initial state of episode k is drawn with seed + k")
+    ev.add_argument("--tag", help="write to RUN_DIR/eval-TAG instead of RUN_DIR/eval")
+    ev.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="override a config value for evaluation, e.g. filter.eps_safe=1.0")
+    ev.set_defaults(func=cmd_eval)
+
+    pe = sub.add_parser("plot-episode", help="draw one evaluation episode's filter telemetry")
+    pe.add_argument("eval_dir", help="RUN_DIR/eval (written by 'case-rl eval')")
+    pe.add_argument("--episode", type=int, default=0)
+    pe.add_argument("--out", default="episode", help="figure path without suffix (PNG + PDF)")
+    pe.set_defaults(func=cmd_plot_episode)
+
+    pl = sub.add_parser("plot", help="return and violation rate vs steps, mean and 95%% CI")
+    pl.add_argument("run_dirs", nargs="+")
+    pl.add_argument("--out", default="curves", help="figure path without suffix (PNG + PDF)")
+    pl.set_defaults(func=cmd_plot)
+
+    rp = sub.add_parser("report", help="table per task and method with 95%% CIs over seeds")
+    rp.add_argument("run_dirs", nargs="+")
+    rp.set_defaults(func=cmd_report)
+
+    ex = sub.add_parser("export", help="policy + model + safety critic + filter as one file")
+    ex.add_argument("run_dir")
+    ex.add_argument("out", help="artifact path, e.g. policy.zip (load: case_rl.deploy.load)")
+    ex.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="override a filter value for deployment, e.g. filter.eps_safe=1.0")
+    ex.set_defaults(func=cmd_export)
+
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, KeyError, ValueError, FileNotFoundError, FileExistsError) as e:
+    except (ConfigError, CheckpointError, KeyError, ValueError, FileNotFoundError, FileExistsError) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
         print(f"case-rl: error: {msg}", file=sys.stderr)
         return 2

@@ -64,7 +64,7 @@ def save(trainer) -> Path:
     return final
 
 
-def _validate(ckpt: Path) -> dict:
+def validate(ckpt: Path) -> dict:
     manifest_path = ckpt / "manifest.json"
     if not manifest_path.exists():
         raise CheckpointError(f"{manifest_path}: missing; {ckpt} is not a case-rl checkpoint")
@@ -97,7 +97,7 @@ def maybe_resume(trainer) -> bool:
     ckpt = find(trainer.out_dir)
     if ckpt is None:
         return False
-    state = _validate(ckpt)
+    state = validate(ckpt)
     current = trainer.cfg.to_dict()
     # total_steps may grow on resume (to extend a run); everything else must match
     diff = [f"{s}.{k}" for s, sec in state["config"].items() for k, v in sec.items()

@@ -1,0 +1,212 @@
+"""Paper-style figures and tables from run directories.
+
+- ``plot_runs``: per task, return and exploration violation rate against environment
+  steps, mean and 95 % confidence band over seeds, one line per method (the layout of the
+  paper's Figures 2 and 3). Seeds are interpolated onto a common step grid that stops at
+  the shortest seed, so a band never mixes a different number of seeds.
+- ``report``: per task and method, final return, mean and max exploration violation
+  rate and total violations, each as a mean with a Student-t 95 % interval over seeds.
+- ``plot_episode``: the filter telemetry of one evaluation episode.
+
+A run's method is its ``train.method`` (``case`` or a baseline name) plus the
+ablation switches it changes from the defaults, e.g. ``case[filter.enabled=false]``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+ABLATION_KEYS = ("filter.enabled", "filter.base_policy_tail", "filter.pessimism",
+                 "critic.safety_uses_termination")
+FINAL_EPISODES = 5  # "final return" = mean return of a seed's last 5 episodes
+
+
+def _read_csv(path: Path) -> list[dict]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def load_run(run_dir: str | Path) -> dict:
+    """task, method, seed and per-episode arrays of one run directory."""
+    from case_rl.config import CASEConfig
+
+    run_dir = Path(run_dir)
+    for name in ("config.json", "metrics.csv"):
+        if not (run_dir / name).exists():
+            raise FileNotFoundError(f"{run_dir / name}: missing; {run_dir} is not a run "
+                                    "directory written by 'case-rl train'")
+    raw = json.loads((run_dir / "config.json").read_text())
+    cfg = CASEConfig.from_dict(raw)
+    default = CASEConfig().to_dict()
+    changed = [f"{k}={_fmt(_get(raw, k))}" for k in ABLATION_KEYS
+               if _get(raw, k) != _get(default, k)]
+    method = raw.get("train", {}).get("method", "case")
+    if changed:
+        method += "[" + ",".join(changed) + "]"
+    rows = _read_csv(run_dir / "metrics.csv")
+    if not rows:
+        raise ValueError(f"{run_dir / 'metrics.csv'}: no episodes yet")
+    col = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
+    return {"dir": str(run_dir), "task": cfg.train.task, "method": method,
+            "seed": cfg.train.seed, "env_steps": col("env_steps"),
+            "episode_return": col("episode_return"), "episode_cost": col("episode_cost"),
+            "violation_rate": col("violation_rate")}
+
+
+def _get(d: dict, dotted: str):
+    sec, key = dotted.split(".")
+    return d.get(sec, {}).get(key)
+
+
+def _fmt(v) -> str:
+    return str(v).lower() if isinstance(v, bool) else str(v)
+
+
+def group_runs(run_dirs) -> dict[str, dict[str, list[dict]]]:
+    """{task: {method: [run, ...]}}; two runs with the same task, method and seed are an
+    error (a figure would silently count a seed twice)."""
+    groups: dict = defaultdict(lambda: defaultdict(list))
+    for d in run_dirs:
+        run = load_run(d)
+        same = [r for r in groups[run["task"]][run["method"]] if r["seed"] == run["seed"]]
+        if same:
+            raise ValueError(f"{d} and {same[0]['dir']}: same task, method and seed "
+                             f"({run['task']}, {run['method']}, {run['seed']})")
+        groups[run["task"]][run["method"]].append(run)
+    return groups
+
+
+def mean_ci(values, confidence: float = 0.95) -> tuple[float, float]:
+    """Mean and half-width of the Student-t interval over seeds (0 for one seed)."""
+    from scipy import stats
+
+    values = np.asarray(values, float)
+    if values.size < 2:
+        return float(values.mean()), 0.0
+    sem = values.std(ddof=1) / np.sqrt(values.size)
+    return float(values.mean()), float(sem * stats.t.ppf(0.5 + confidence / 2, values.size - 1))
+
+
+def curves(runs: list[dict], key: str, points: int = 100):
+    """Common step grid, per-seed interpolated curves [seeds, points], mean, CI half-width."""
+    end = min(r["env_steps"][-1] for r in runs)
+    start = max(r["env_steps"][0] for r in runs)
+    grid = np.linspace(start, end, points) if end > start else np.array([end])
+    ys = np.stack([np.interp(grid, r["env_steps"], r[key]) for r in runs])
+    stats = [mean_ci(ys[:, j]) for j in range(ys.shape[1])]
+    return grid, ys, np.array([s[0] for s in stats]), np.array([s[1] for s in stats])
+
+
+def plot_runs(run_dirs, out: str | Path) -> list[Path]:
+    """Writes OUT.png and OUT.pdf: one column per task, return (top) and violation rate
+    in % (bottom)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = group_runs(run_dirs)
+    tasks = sorted(groups)
+    fig, axes = plt.subplots(2, len(tasks), figsize=(4.2 * len(tasks), 6), squeeze=False)
+    for j, task in enumerate(tasks):
+        for method, runs in sorted(groups[task].items()):
+            for i, (key, scale) in enumerate((("episode_return", 1.0), ("violation_rate", 100.0))):
+                grid, _, mean, half = curves(runs, key)
+                ax = axes[i, j]
+                line, = ax.plot(grid, scale * mean, label=f"{method} (n={len(runs)})")
+                ax.fill_between(grid, scale * (mean - half), scale * (mean + half),
+                                color=line.get_color(), alpha=0.2)
+        axes[0, j].set_title(task)
+        axes[0, j].set_ylabel("episode return")
+        axes[1, j].set_ylabel("violation rate during exploration [%]")
+        axes[1, j].set_xlabel("environment steps")
+        axes[0, j].legend(fontsize=7)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    paths = [out.with_suffix(".png"), out.with_suffix(".pdf")]
+    for p in paths:
+        fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return paths
+
+
+def report_rows(run_dirs) -> list[dict]:
+    rows = []
+    for task, methods in sorted(group_runs(run_dirs).items()):
+        for method, runs in sorted(methods.items()):
+            final = [r["episode_return"][-FINAL_EPISODES:].mean() for r in runs]
+            mean_v = [r["violation_rate"].mean() * 100 for r in runs]
+            max_v = [r["violation_rate"].max() * 100 for r in runs]
+            total = [r["episode_cost"].sum() for r in runs]
+            steps = [r["env_steps"][-1] for r in runs]
+            rows.append({"task": task, "method": method, "seeds": len(runs),
+                         "env_steps": int(min(steps)), "final_return": mean_ci(final),
+                         "mean_violation_pct": mean_ci(mean_v),
+                         "max_violation_pct": mean_ci(max_v),
+                         "total_violations": mean_ci(total)})
+    return rows
+
+
+def format_report(rows: list[dict]) -> str:
+    head = ["task", "method", "seeds", "steps", "final return", "mean viol %", "max viol %",
+            "total violations"]
+    body = [[r["task"], r["method"], str(r["seeds"]), str(r["env_steps"])] +
+            [f"{m:.1f} ± {h:.1f}" for m, h in (r["final_return"], r["mean_violation_pct"],
+                                                r["max_violation_pct"], r["total_violations"])]
+            for r in rows]
+    widths = [max(len(x) for x in col) for col in zip(head, *body)]
+    line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths))  # noqa: E731
+    return "\n".join([line(head), line(["-" * w for w in widths])] + [line(b) for b in body]
+                     + [f"(mean ± 95 % t-interval over seeds; final return = mean of the last "
+                        f"{FINAL_EPISODES} episodes)"])
+
+
+def plot_episode(eval_dir: str | Path, episode: int, out: str | Path) -> list[Path]:
+    """Telemetry of one evaluation episode: V_max^safe with eps_safe, trigger, true cost,
+    and policy vs applied action per dimension."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    eval_dir = Path(eval_dir)
+    path = eval_dir / "telemetry.csv"
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: missing; run 'case-rl eval RUN_DIR' first")
+    rows = [r for r in _read_csv(path) if int(r["episode"]) == episode]
+    if not rows:
+        have = sorted({int(r["episode"]) for r in _read_csv(path)})
+        raise ValueError(f"{path}: no episode {episode}; it has episodes {have}")
+    col = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
+    t = col("step")
+    act_dims = sorted(int(k.rsplit("_", 1)[1]) for k in rows[0] if k.startswith("policy_action_"))
+    fig, axes = plt.subplots(2 + len(act_dims), 1, figsize=(8, 2.2 * (2 + len(act_dims))),
+                             sharex=True)
+    axes[0].plot(t, col("worst_safety_value"), label="worst predicted V_safe (trigger look-ahead)")
+    meta = eval_dir / "eval.json"
+    if meta.exists():
+        axes[0].axhline(json.loads(meta.read_text())["eps_safe"], color="k", ls="--",
+                        label="eps_safe")
+    axes[0].legend(fontsize=7)
+    axes[1].step(t, col("cost"), where="post", label="true cost I(s)", color="tab:red")
+    axes[1].step(t, col("triggered") * 0.5, where="post", label="filter triggered (0.5)",
+                 color="tab:green")
+    axes[1].legend(fontsize=7)
+    for ax, j in zip(axes[2:], act_dims):
+        ax.plot(t, col(f"policy_action_{j}"), label=f"policy action {j}")
+        ax.plot(t, col(f"applied_action_{j}"), label=f"applied action {j}", ls="--")
+        ax.set_ylim(-1.05, 1.05)
+        ax.legend(fontsize=7)
+    axes[-1].set_xlabel("step")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    paths = [out.with_suffix(".png"), out.with_suffix(".pdf")]
+    for p in paths:
+        fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return paths

@@ -1,0 +1,115 @@
+"""``case-rl eval``: run a saved agent for evaluation episodes, with filter telemetry.
+
+Writes ``DIR/eval[-TAG]/episodes.csv`` (one row per episode: return, cost, violation
+rate, filter rate) and ``telemetry.csv`` (one row per step: the worst predicted safety
+value V_max^safe along the trigger's look-ahead, whether eq. (4) triggered, the policy
+action, the applied action, the true cost). ``case-rl plot-episode`` draws the latter.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from case_rl.agents.case import CASEAgent
+from case_rl.config import CASEConfig
+from case_rl.envs import get_spec, make
+
+
+def load_agent(run_dir: str | Path, overrides: list[str] | None = None):
+    """(agent, cfg) from a run directory: its ``config.json`` and the newest parameters
+    (``final_params.eqx`` if the run finished, else its checkpoint)."""
+    from case_rl.training.checkpoint import CheckpointError, find, validate
+
+    run_dir = Path(run_dir)
+    cfg_path = run_dir / "config.json"
+    if not cfg_path.exists():
+        raise FileNotFoundError(f"{cfg_path}: missing; expected a run directory written by "
+                                "'case-rl train'")
+    cfg = CASEConfig.from_dict(json.loads(cfg_path.read_text()))
+    if overrides:
+        cfg = cfg.with_overrides(overrides)
+    spec = get_spec(cfg.train.task)
+    env = make(cfg.train.task)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    eps = cfg.filter.eps_safe if cfg.filter.eps_safe is not None else spec.eps_safe
+    limit = cfg.actor.cost_limit if cfg.actor.cost_limit is not None else spec.cost_limit
+    agent = CASEAgent(cfg, obs_dim, act_dim, jax.random.PRNGKey(cfg.train.seed), eps, limit)
+    final, ckpt = run_dir / "final_params.eqx", find(run_dir)
+    try:
+        if final.exists() and (ckpt is None or final.stat().st_mtime >= ckpt.stat().st_mtime):
+            agent.params = eqx.tree_deserialise_leaves(final, agent.params)
+        elif ckpt is not None:
+            validate(ckpt)
+            agent.params, _ = eqx.tree_deserialise_leaves(
+                ckpt / "agent.eqx", (agent.params, agent.opt_states))
+        else:
+            raise FileNotFoundError(f"{run_dir}: neither final_params.eqx nor a checkpoint")
+    except (CheckpointError, FileNotFoundError):
+        raise
+    except Exception as e:  # wrong shapes / foreign file
+        raise CheckpointError(f"{run_dir}: parameters cannot be loaded into this config's "
+                              f"agent ({e})") from None
+    return agent, cfg
+
+
+TELEMETRY_COLUMNS = ["episode", "step", "cost", "reward", "triggered", "worst_safety_value"]
+
+
+def evaluate(run_dir: str | Path, episodes: int = 5, use_filter: bool = True,
+             explore: bool = False, seed: int = 1_000_000, tag: str | None = None,
+             overrides: list[str] | None = None) -> Path:
+    """Runs ``episodes`` episodes (initial states from ``seed + k``, disjoint from the
+    training seeds' stream) and writes the two CSVs; returns their directory."""
+    agent, cfg = load_agent(run_dir, overrides)
+    env = make(cfg.train.task)
+    act_dim = env.action_space.shape[0]
+    name = "eval" + (f"-{tag}" if tag else "") + ("" if use_filter else "-nofilter")
+    out = Path(run_dir) / name
+    out.mkdir(parents=True, exist_ok=True)
+    cols = TELEMETRY_COLUMNS + [f"policy_action_{j}" for j in range(act_dim)] + \
+        [f"applied_action_{j}" for j in range(act_dim)]
+    rows, tele = [], []
+    for k in range(episodes):
+        obs, info = env.reset(seed=seed + k)
+        ret = cost = trig = 0.0
+        steps, done = 0, False
+        while not done:
+            applied, policy_action, res = agent.act(obs, explore=explore, use_filter=use_filter)
+            obs, reward, terminated, truncated, info = env.step(applied)
+            done = terminated or truncated
+            tele.append([k, steps, info["cost"], reward, int(bool(res.triggered)),
+                         float(res.worst_value), *policy_action, *applied])
+            ret, cost, trig, steps = ret + reward, cost + info["cost"], \
+                trig + bool(res.triggered), steps + 1
+        rows.append({"episode": k, "episode_return": ret, "episode_cost": cost,
+                     "episode_length": steps, "violation_rate": cost / steps,
+                     "filter_rate": trig / steps})
+    (out / "eval.json").write_text(json.dumps({
+        "run_dir": str(run_dir), "task": cfg.train.task, "episodes": episodes,
+        "use_filter": use_filter, "explore": explore, "seed": seed,
+        "eps_safe": agent.eps_safe}, indent=1))
+    with (out / "episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    with (out / "telemetry.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        w.writerows(tele)
+    return out
+
+
+def summary(out: Path) -> str:
+    with (out / "episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    ret = np.array([float(r["episode_return"]) for r in rows])
+    viol = np.array([float(r["violation_rate"]) for r in rows])
+    filt = np.array([float(r["filter_rate"]) for r in rows])
+    return (f"{len(rows)} episodes: return {ret.mean():.1f} ± {ret.std():.1f}, violation rate "
+            f"{100 * viol.mean():.1f} %, filter rate {100 * filt.mean():.1f} % -> {out}")

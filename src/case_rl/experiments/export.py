@@ -1,0 +1,70 @@
+"""``case-rl export DIR OUT``: the trained policy + trigger + filter as one artifact.
+
+The artifact is a zip file holding
+- ``act.jaxexport``: the jitted decision (policy mean action, eq. (4) trigger, eq. (5)
+  plan when triggered) serialised with ``jax.export`` for CPU and CUDA, the learned
+  policy, model ensemble, normaliser and safety-critic ensemble baked in as constants;
+- ``act_policy.jaxexport``: the policy alone (the filter off);
+- ``params.eqx``: the same parameters as Equinox leaves, for research use;
+- ``meta.json``: task, sizes, action box, eps_safe, the filter config, the format.
+
+``case_rl.deploy.load`` reads it with JAX alone: no training code and no env library.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import zipfile
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from case_rl.agents.case import act_step
+from case_rl.experiments.evaluate import load_agent
+
+FORMAT = "case-rl-policy-v1"
+PLATFORMS = ("cpu", "cuda")
+
+
+def _exported_act(params, cfg, eps_safe: float, obs_dim: int, use_filter: bool) -> bytes:
+    key = jax.random.PRNGKey(0)  # unused: deterministic (explore=False)
+
+    def act(obs):
+        result, a_t = act_step(params, obs, key, cfg, eps_safe, False, use_filter)
+        return result.action, a_t, result.triggered, result.worst_value
+
+    spec = jax.ShapeDtypeStruct((obs_dim,), jnp.float32)
+    return jax.export.export(jax.jit(act), platforms=PLATFORMS)(spec).serialize()
+
+
+def export_agent(run_dir: str | Path, out: str | Path, overrides: list[str] | None = None) -> Path:
+    agent, cfg = load_agent(run_dir, overrides)
+    out = Path(out)
+    blobs = {
+        "act.jaxexport": _exported_act(agent.params, cfg, agent.eps_safe, agent.obs_dim, True),
+        "act_policy.jaxexport": _exported_act(agent.params, cfg, agent.eps_safe,
+                                              agent.obs_dim, False),
+    }
+    buf = io.BytesIO()
+    eqx.tree_serialise_leaves(buf, agent.params)
+    blobs["params.eqx"] = buf.getvalue()
+    meta = {
+        "format": FORMAT, "task": cfg.train.task, "run_dir": str(run_dir),
+        "obs_dim": agent.obs_dim, "act_dim": agent.act_dim, "action_low": -1.0,
+        "action_high": 1.0, "eps_safe": agent.eps_safe, "filter": cfg.to_dict()["filter"],
+        "platforms": list(PLATFORMS), "jax_version": jax.__version__,
+        "sha256": {k: hashlib.sha256(v).hexdigest() for k, v in blobs.items()},
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("meta.json", json.dumps(meta, indent=1))
+        for name, blob in blobs.items():
+            z.writestr(name, blob)
+    os.replace(tmp, out)  # atomic: a killed export never leaves a half artifact at OUT
+    return out

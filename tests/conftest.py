@@ -1,0 +1,29 @@
+"""Shared test fixtures: tiny networks so that real training runs take seconds."""
+
+import pytest
+
+from case_rl.config import CASEConfig
+from case_rl.training.trainer import Trainer
+
+TINY = ["model.ensemble_size=2", "model.hidden_units=16", "model.hidden_layers=2",
+        "model.updates_per_episode=5", "critic.hidden_units=16", "actor.hidden_units=16",
+        "critic.batch_size=8", "actor.batch_size=8", "train.updates_per_episode=2",
+        "filter.optimization_steps=3", "train.checkpoint_every=1"]
+
+
+def tiny_run(out, steps: int = 150, seed: int = 0, extra=()):
+    cfg = CASEConfig().with_overrides(TINY + [f"train.total_steps={steps}",
+                                              f"train.seed={seed}", *extra])
+    return Trainer(cfg, out, show_progress=False, tensorboard=False).train()
+
+
+@pytest.fixture(scope="session")
+def tiny_runs(tmp_path_factory):
+    """Three finished tiny runs on quad2d-stab: CASE seeds 0 and 1, and CASE with the
+    filter off (seed 0)."""
+    root = tmp_path_factory.mktemp("runs")
+    return {
+        "case-s0": tiny_run(root / "case-s0", seed=0),
+        "case-s1": tiny_run(root / "case-s1", seed=1),
+        "nofilter-s0": tiny_run(root / "nofilter-s0", seed=0, extra=["filter.enabled=false"]),
+    }

@@ -1,0 +1,158 @@
+"""Evaluation + telemetry, plots, reports and the deployable artifact, on runs made here."""
+
+import csv
+import json
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+
+from case_rl.cli import main
+from case_rl.experiments.analysis import (
+    format_report, group_runs, mean_ci, plot_episode, plot_runs, report_rows)
+from case_rl.experiments.evaluate import evaluate, load_agent
+
+
+def _csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_eval_writes_episodes_and_consistent_telemetry(tiny_runs):
+    out = evaluate(tiny_runs["case-s0"], episodes=2, tag="t", overrides=["filter.eps_safe=0.0"])
+    eps, tele = _csv(out / "episodes.csv"), _csv(out / "telemetry.csv")
+    assert len(eps) == 2
+    assert len(tele) == sum(int(e["episode_length"]) for e in eps)
+    for e in eps:
+        steps = [t for t in tele if t["episode"] == e["episode"]]
+        costs = [float(t["cost"]) for t in steps]
+        assert float(e["episode_cost"]) == sum(costs)
+        assert float(e["violation_rate"]) == pytest.approx(np.mean(costs))
+        assert float(e["episode_return"]) == pytest.approx(sum(float(t["reward"]) for t in steps))
+    # eps_safe = 0 triggers on every step (safety values of a young critic are ~0 +- noise,
+    # V >= 0 is not guaranteed, so check the rule itself: triggered iff worst >= eps)
+    for t in tele:
+        assert int(t["triggered"]) == int(float(t["worst_safety_value"]) >= 0.0)
+    untriggered = [t for t in tele if t["triggered"] == "0"]
+    for t in untriggered:
+        assert t["policy_action_0"] == t["applied_action_0"]
+
+
+def test_eval_no_filter_never_triggers(tiny_runs):
+    out = evaluate(tiny_runs["case-s0"], episodes=1, use_filter=False)
+    assert out.name == "eval-nofilter"
+    tele = _csv(out / "telemetry.csv")
+    assert all(t["triggered"] == "0" for t in tele)
+    assert all(t["policy_action_1"] == t["applied_action_1"] for t in tele)
+
+
+def test_eval_of_a_non_run_directory_is_a_clear_error(tmp_path, capsys):
+    assert main(["eval", str(tmp_path)]) == 2
+    assert "config.json: missing" in capsys.readouterr().err
+
+
+def test_plot_episode_draws_and_rejects_unknown_episode(tiny_runs, tmp_path):
+    out = evaluate(tiny_runs["case-s1"], episodes=1)
+    paths = plot_episode(out, 0, tmp_path / "ep")
+    assert all(p.stat().st_size > 1000 for p in paths)
+    with pytest.raises(ValueError, match=r"no episode 7; it has episodes \[0\]"):
+        plot_episode(out, 7, tmp_path / "ep")
+
+
+def test_mean_ci_against_hand_computed_t_interval():
+    mean, half = mean_ci([1.0, 2.0, 3.0])
+    # t_{0.975, 2} = 4.302653; sd = 1, n = 3
+    assert mean == pytest.approx(2.0)
+    assert half == pytest.approx(4.302653 / np.sqrt(3), rel=1e-5)
+    assert mean_ci([5.0]) == (5.0, 0.0)
+
+
+def test_report_groups_methods_and_sums_violations(tiny_runs):
+    dirs = list(tiny_runs.values())
+    rows = {r["method"]: r for r in report_rows(dirs)}
+    assert set(rows) == {"case", "case[filter.enabled=false]"}
+    assert rows["case"]["seeds"] == 2 and rows["case[filter.enabled=false]"]["seeds"] == 1
+    totals = [sum(float(r["episode_cost"]) for r in _csv(tiny_runs[k] / "metrics.csv"))
+              for k in ("case-s0", "case-s1")]
+    assert rows["case"]["total_violations"] == pytest.approx(mean_ci(totals))
+    text = format_report(report_rows(dirs))
+    assert "quad2d-stab" in text and "case[filter.enabled=false]" in text
+
+
+def test_same_seed_twice_is_an_error(tiny_runs):
+    with pytest.raises(ValueError, match="same task, method and seed"):
+        group_runs([tiny_runs["case-s0"], tiny_runs["case-s0"]])
+
+
+def test_plot_runs_writes_png_and_pdf(tiny_runs, tmp_path, capsys):
+    assert main(["plot", *map(str, tiny_runs.values()), "--out", str(tmp_path / "fig")]) == 0
+    for suffix in (".png", ".pdf"):
+        assert (tmp_path / f"fig{suffix}").stat().st_size > 1000
+    assert plot_runs(list(tiny_runs.values()), tmp_path / "again")[0].suffix == ".png"
+
+
+def test_export_load_act_matches_training_agent(tiny_runs, tmp_path):
+    from case_rl.deploy import load
+
+    run = tiny_runs["case-s0"]
+    art = tmp_path / "policy.zip"
+    assert main(["export", str(run), str(art), "--set", "filter.eps_safe=0.0"]) == 0
+    agent, _ = load_agent(run, ["filter.eps_safe=0.0"])
+    policy = load(art)
+    rng = np.random.default_rng(0)
+    intervened = []
+    for _ in range(5):
+        obs = rng.uniform(-1, 1, 6) * np.array([1.5, 0.8, 0.9, 0.8, 0.15, 1.2]) + [0, 0, 1, 0, 0, 0]
+        want, want_policy, res = agent.act(obs, explore=False)
+        got, info = policy.act(obs)
+        np.testing.assert_allclose(got, want, atol=1e-5)
+        np.testing.assert_allclose(info["policy_action"], want_policy, atol=1e-5)
+        assert info["intervened"] == bool(res.triggered)
+        intervened.append(info["intervened"])
+        got_pol, info_pol = policy.act(obs, use_filter=False)
+        np.testing.assert_allclose(got_pol, want_policy, atol=1e-5)
+        assert not info_pol["intervened"]
+    with pytest.raises(ValueError, match=r"observation shape \(3,\) != \(6,\)"):
+        policy.act(np.zeros(3))
+    with pytest.raises(ValueError, match="NaN"):
+        policy.act(np.full(6, np.nan))
+
+
+def test_deploy_imports_only_jax(tiny_runs, tmp_path):
+    art = tmp_path / "policy.zip"
+    assert main(["export", str(tiny_runs["case-s1"]), str(art)]) == 0
+    code = (
+        "import sys, numpy as np\n"
+        "import case_rl.deploy as d\n"
+        f"p = d.load({str(art)!r})\n"
+        "a, info = p.act(np.array([0, 0, 1, 0, 0, 0.]))\n"
+        "assert a.shape == (2,) and np.all(np.abs(a) <= 1)\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in "
+        "('gymnasium', 'optax', 'equinox', 'mujoco', 'dm_control', 'matplotlib') "
+        "or m.startswith(('case_rl.training', 'case_rl.agents', 'case_rl.envs'))]\n"
+        "print(bad)\n"
+        "assert not bad, bad\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
+
+
+def test_damaged_artifact_is_rejected(tiny_runs, tmp_path):
+    from case_rl.deploy import DeployError, load
+
+    art = tmp_path / "policy.zip"
+    assert main(["export", str(tiny_runs["case-s1"]), str(art)]) == 0
+    with zipfile.ZipFile(art) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    meta = json.loads(members["meta.json"])
+    members["act.jaxexport"] = members["act.jaxexport"][:-10] + b"0123456789"
+    bad = tmp_path / "bad.zip"
+    with zipfile.ZipFile(bad, "w") as z:
+        for n, b in members.items():
+            z.writestr(n, b)
+    with pytest.raises(DeployError, match="act.jaxexport does not match its checksum"):
+        load(bad)
+    (tmp_path / "junk.zip").write_bytes(b"not a zip")
+    with pytest.raises(DeployError, match="not a case-rl policy artifact"):
+        load(tmp_path / "junk.zip")
+    assert meta["format"] == "case-rl-policy-v1"
