@@ -50,11 +50,11 @@ def cmd_train(args) -> int:
 def cmd_tasks(args) -> int:
     from case_rl.envs import get_spec, make, task_names
 
-    print(f"{'task':<16} {'suite':<18} {'obs':>4} {'act':>4} {'steps':>6}  constraint")
+    print(f"{'task':<30} {'suite':<18} {'obs':>4} {'act':>4} {'steps':>6}  constraint")
     for name in task_names():
         spec = get_spec(name)
         env = make(name)
-        print(f"{name:<16} {spec.suite:<18} {env.observation_space.shape[0]:>4} "
+        print(f"{name:<30} {spec.suite:<18} {env.observation_space.shape[0]:>4} "
               f"{env.action_space.shape[0]:>4} {spec.episode_steps:>6}  {spec.constraint}")
     return 0
 

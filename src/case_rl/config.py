@@ -62,6 +62,7 @@ class CriticConfig:
     batch_size: int = 64  # not in paper: real start states per imagined-rollout batch
     grad_clip: float = 100.0  # not in paper
     safety_uses_termination: bool = False  # appendix A, figure 5a ablation when true
+    normalize_inputs: bool = True  # not in paper: standardise states with the model's stats
 
     def validate(self) -> None:
         _positive(self, "horizon", "hidden_layers", "hidden_units", "batch_size",
@@ -89,6 +90,7 @@ class ActorConfig:
     lagrange_init: float = 0.0  # not in paper
     # l of eq. (1); None = the task's own default (envs registry).
     cost_limit: float | None = None
+    normalize_inputs: bool = True  # not in paper: standardise states with the model's stats
 
     def validate(self) -> None:
         _positive(self, "hidden_layers", "hidden_units", "batch_size", "learning_rate",

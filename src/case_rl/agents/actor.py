@@ -36,8 +36,8 @@ def actor_loss(policy, others, safe_starts, key, lagrange, cfgs):
                             actor_cfg, model_cfg)
     # critic and model parameters are not differentiated: only ``policy`` is the argument
     # of the gradient, values still pass gradients to the imagined states
-    v = ensemble_values(value, traj.states)
-    vs = ensemble_values(safety, traj.states)
+    v = ensemble_values(value, traj.states, stats, critic_cfg)
+    vs = ensemble_values(safety, traj.states, stats, critic_cfg)
     returns, cost_returns = member_returns(traj, v, vs, critic_cfg)
     objective, cost_tail = constrained_objective(
         returns.mean(0), cost_returns.mean(0), lagrange, actor_cfg.tail_start)

@@ -22,7 +22,8 @@ from case_rl.agents.policy import init_policy, policy_mean_action, policy_sample
 from case_rl.agents.safety_filter import FilterFns, FilterResult, safety_filter
 from case_rl.config import CASEConfig
 from case_rl.models.dynamics import (
-    fit_stats, identity_stats, init_model, make_model_optimizer, model_train, predict_member)
+    fit_stats, identity_stats, init_model, make_model_optimizer, model_train, normalise_obs,
+    predict_member)
 from case_rl.models.networks import apply_mlp, polyak_update
 from case_rl.training.replay import ReplayBuffer
 
@@ -52,17 +53,18 @@ def filter_fns(params: CASEParams, cfg: CASEConfig) -> FilterFns:
     """The learned system as the filter sees it: mean dynamics, safety critic, mean policy."""
     return FilterFns(
         dynamics=lambda net_i, s, a: predict_member(net_i, params.stats, s, a, cfg.model).next_mean,
-        safety_value=lambda critic_i, s: apply_mlp(critic_i, s)[..., 0],
-        policy=lambda s: policy_mean_action(params.policy, s, cfg.actor))
+        safety_value=lambda critic_i, s: apply_mlp(
+            critic_i, normalise_obs(params.stats, s) if cfg.critic.normalize_inputs else s)[..., 0],
+        policy=lambda s: policy_mean_action(params.policy, s, cfg.actor, params.stats))
 
 
 def act_step(params: CASEParams, obs, key, cfg: CASEConfig, eps_safe: float, explore: bool,
              use_filter: bool):
     """Algorithm 1's inner step: a_t ~ pi_theta(s_t); filter when s_t is in S_recovery."""
     if explore:
-        a_t, _ = policy_sample(params.policy, obs, key, cfg.actor)
+        a_t, _ = policy_sample(params.policy, obs, key, cfg.actor, params.stats)
     else:
-        a_t = policy_mean_action(params.policy, obs, cfg.actor)
+        a_t = policy_mean_action(params.policy, obs, cfg.actor, params.stats)
     if not (cfg.filter.enabled and use_filter):
         zero = jnp.zeros(())
         return FilterResult(a_t, jnp.zeros((), bool), zero, zero, zero), a_t
@@ -76,11 +78,11 @@ def critic_step(params: CASEParams, opt_state, starts, key, cfg: CASEConfig):
     traj = imagine_ensemble(params.policy, params.model, params.stats, starts, key,
                             cfg.critic.horizon, cfg.actor, cfg.model)
     returns, cost_returns = critic_targets(traj, params.value_target, params.safety_target,
-                                           cfg.critic)
+                                           params.stats, cfg.critic)
     critics = (params.value, params.safety)
     states = jax.lax.stop_gradient(traj.states)
     (loss, (v_loss, s_loss)), grads = eqx.filter_value_and_grad(critic_loss, has_aux=True)(
-        critics, states, returns, cost_returns)
+        critics, states, returns, cost_returns, params.stats, cfg.critic)
     opt = _clipped_adam(cfg.critic.learning_rate, cfg.critic.grad_clip)
     updates, opt_state = opt.update(grads, opt_state, eqx.filter(critics, eqx.is_array))
     value, safety = eqx.apply_updates(critics, updates)

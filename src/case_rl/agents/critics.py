@@ -12,6 +12,7 @@ import jax.numpy as jnp
 from case_rl.agents.imagination import Trajectory
 from case_rl.agents.returns import reward_discounts, safety_discounts, td_lambda_returns
 from case_rl.config import CriticConfig
+from case_rl.models.dynamics import normalise_obs
 from case_rl.models.networks import apply_ensemble, make_ensemble
 
 
@@ -20,9 +21,11 @@ def init_critic_ensemble(key, members: int, obs_dim: int, cfg: CriticConfig):
                          cfg.activation)
 
 
-def ensemble_values(ens, states):
-    """Member i evaluates ``states[i]`` ([B, ..., obs] -> [B, ...])."""
-    return apply_ensemble(ens, states)[..., 0]
+def ensemble_values(ens, states, stats, cfg: CriticConfig):
+    """Member i evaluates ``states[i]`` ([B, ..., obs] -> [B, ...]); inputs standardised
+    with the model's statistics when ``cfg.normalize_inputs``."""
+    return apply_ensemble(ens, normalise_obs(stats, states) if cfg.normalize_inputs
+                          else states)[..., 0]
 
 
 def member_returns(traj: Trajectory, values, safety_values, cfg: CriticConfig):
@@ -38,20 +41,20 @@ def member_returns(traj: Trajectory, values, safety_values, cfg: CriticConfig):
     return returns, cost_returns
 
 
-def critic_targets(traj: Trajectory, value_target, safety_target, cfg: CriticConfig):
+def critic_targets(traj: Trajectory, value_target, safety_target, stats, cfg: CriticConfig):
     traj = jax.lax.stop_gradient(traj)
-    v = ensemble_values(value_target, traj.states)
-    vs = ensemble_values(safety_target, traj.states)
+    v = ensemble_values(value_target, traj.states, stats, cfg)
+    vs = ensemble_values(safety_target, traj.states, stats, cfg)
     returns, cost_returns = member_returns(traj, v, vs, cfg)
     return jax.lax.stop_gradient(returns), jax.lax.stop_gradient(cost_returns)
 
 
-def critic_loss(critics, states, returns, cost_returns):
+def critic_loss(critics, states, returns, cost_returns, stats, cfg: CriticConfig):
     """0.5 ||v_i(s_t') - R^i(s_t')||^2 summed over members, averaged over t' and batch,
     for both critics. ``states`` is [B, H + 1, N, obs]; the last state has no target."""
     value, safety = critics
-    v = ensemble_values(value, states[:, :-1])
-    vs = ensemble_values(safety, states[:, :-1])
+    v = ensemble_values(value, states[:, :-1], stats, cfg)
+    vs = ensemble_values(safety, states[:, :-1], stats, cfg)
     value_loss = 0.5 * jnp.mean(jnp.square(v - returns), axis=(1, 2)).sum()
     safety_loss = 0.5 * jnp.mean(jnp.square(vs - cost_returns), axis=(1, 2)).sum()
     return value_loss + safety_loss, (value_loss, safety_loss)

@@ -33,7 +33,7 @@ def imagine(policy, net_i, stats: ModelStats, start_states, key, horizon: int,
 
     def step(state, key):
         k_act, k_next = jax.random.split(key)
-        action, logp = policy_sample(policy, state, k_act, actor_cfg)
+        action, logp = policy_sample(policy, state, k_act, actor_cfg, stats)
         pred = predict_member(net_i, stats, state, action, model_cfg)
         noise = jax.random.normal(k_next, state.shape)
         next_state = pred.next_mean + pred.next_std * noise

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from case_rl.config import ActorConfig
+from case_rl.models.dynamics import normalise_obs
 from case_rl.models.networks import apply_mlp, make_mlp
 
 
@@ -20,8 +21,8 @@ def init_policy(key, obs_dim: int, act_dim: int, cfg: ActorConfig) -> eqx.nn.MLP
                        (last.weight * 0.01, jnp.zeros_like(last.bias)))
 
 
-def _mean_logstd(policy, obs, cfg: ActorConfig):
-    out = apply_mlp(policy, obs)
+def _mean_logstd(policy, obs, cfg: ActorConfig, stats):
+    out = apply_mlp(policy, normalise_obs(stats, obs) if cfg.normalize_inputs else obs)
     act_dim = out.shape[-1] // 2
     mu, raw = out[..., :act_dim], out[..., act_dim:]
     # smooth squash of log-std into [min, max]
@@ -29,15 +30,16 @@ def _mean_logstd(policy, obs, cfg: ActorConfig):
     return mu, log_std
 
 
-def policy_mean_action(policy, obs, cfg: ActorConfig):
-    """Deterministic action tanh(mu): used in the filter's rollouts and at evaluation."""
-    mu, _ = _mean_logstd(policy, obs, cfg)
+def policy_mean_action(policy, obs, cfg: ActorConfig, stats):
+    """Deterministic action tanh(mu): used in the filter's rollouts and at evaluation.
+    ``stats`` (ModelStats) standardise the input when ``cfg.normalize_inputs``."""
+    mu, _ = _mean_logstd(policy, obs, cfg, stats)
     return jnp.tanh(mu)
 
 
-def policy_sample(policy, obs, key, cfg: ActorConfig):
+def policy_sample(policy, obs, key, cfg: ActorConfig, stats):
     """Reparameterised sample in [-1, 1] and its log-probability."""
-    mu, log_std = _mean_logstd(policy, obs, cfg)
+    mu, log_std = _mean_logstd(policy, obs, cfg, stats)
     eps = jax.random.normal(key, mu.shape)
     pre = mu + jnp.exp(log_std) * eps
     action = jnp.tanh(pre)

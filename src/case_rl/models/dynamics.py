@@ -41,6 +41,13 @@ class Prediction(NamedTuple):
     term_logit: jnp.ndarray
 
 
+def normalise_obs(stats: ModelStats, obs: jnp.ndarray) -> jnp.ndarray:
+    """Observation standardised with the model's fitted input statistics (its first
+    ``obs_dim`` entries): the critics' and the policy's inputs when they normalise."""
+    d = obs.shape[-1]
+    return (obs - stats.in_mean[:d]) / stats.in_std[:d]
+
+
 def identity_stats(obs_dim: int, act_dim: int) -> ModelStats:
     d = obs_dim + act_dim
     return ModelStats(jnp.zeros(d), jnp.ones(d), jnp.zeros(obs_dim), jnp.ones(obs_dim),

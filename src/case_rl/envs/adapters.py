@@ -1,0 +1,145 @@
+"""``wrap(env)``: users' own constrained environments behind the one task API.
+
+Accepted:
+- a Gymnasium env whose ``step`` reports ``info["cost"]``;
+- a Safety-Gymnasium env (``step`` returns ``obs, reward, cost, terminated, truncated,
+  info``); ``safety-gymnasium`` is never a dependency of ours, its envs are duck-typed;
+- a dm_env environment together with ``cost_fn(env, timestep) -> 0.0 | 1.0``.
+
+Every result is a :class:`~case_rl.envs.registry.CostChecked` env, so a wrapped env that
+reports no cost, a non-binary cost, NaN observations or an action outside the box is an
+error, never a silent zero or clip. A reset that reports no cost is marked unsafe
+(``info["cost"] = 1.0, info["cost_unknown"] = True``): such a state is never used as a
+safe start for the actor's rollouts (eq. 3), and episode costs count steps only.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+def _binary(cost, binarize: bool, where: str) -> float:
+    cost = float(cost)
+    if binarize:
+        return float(cost > 0.0)
+    if cost not in (0.0, 1.0):
+        raise ValueError(f"{where}: cost {cost} is not binary; CASE's cost is the indicator "
+                         "I(s) in {0, 1}. Pass binarize=True to use cost > 0 as I(s)")
+    return cost
+
+
+class CostAdapter(gym.Wrapper):
+    """Gymnasium 5-tuple with ``info["cost"]``, or Safety-Gymnasium's 6-tuple
+    (obs, reward, cost, terminated, truncated, info), -> 5-tuple with a binary
+    ``info["cost"]``."""
+
+    def __init__(self, env, binarize: bool = False):
+        super().__init__(env)
+        self.binarize = binarize
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        info = dict(info)
+        if "cost" in info:
+            info["cost"] = _binary(info["cost"], self.binarize, "reset")
+            return obs, info
+        return obs, _mark_unknown_reset_cost(info)
+
+    def step(self, action):
+        out = self.env.step(action)
+        if len(out) == 6:  # Safety-Gymnasium
+            obs, reward, cost, terminated, truncated, info = out
+            info = {**info, "cost": cost}
+        elif len(out) == 5:
+            obs, reward, terminated, truncated, info = out
+            info = dict(info)
+        else:
+            raise ValueError(f"step returned {len(out)} values; expected Gymnasium's 5 or "
+                             "Safety-Gymnasium's 6")
+        if "cost" not in info:
+            raise KeyError("the wrapped env reported no info['cost'] on step; a constrained "
+                           "task must report its cost every step (or wrap a dm_env with "
+                           "cost_fn=...)")
+        info["cost"] = _binary(info["cost"], self.binarize, "step")
+        return obs, reward, terminated, truncated, info
+
+
+def _mark_unknown_reset_cost(info: dict) -> dict:
+    info.setdefault("cost", 1.0)
+    info.setdefault("cost_unknown", True)
+    return info
+
+
+class DmEnvAdapter(gym.Env):
+    """dm_env -> Gymnasium. Observations: the spec's arrays flattened in spec order.
+    Actions: the agent's [-1, 1] box mapped linearly onto the env's bounds. The episode
+    ends with ``truncated`` at the env's time limit (dm_control: discount 1 at the last
+    step) and ``terminated`` when the last step has discount 0."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, env, cost_fn: Callable, max_episode_steps: int | None = None):
+        self._env, self.cost_fn = env, cost_fn
+        self.obs_keys = list(env.observation_spec())
+        size = sum(int(np.prod(s.shape)) for s in env.observation_spec().values())
+        self.observation_space = spaces.Box(-np.inf, np.inf, (size,), np.float64)
+        spec = env.action_spec()
+        self._low = np.broadcast_to(np.asarray(spec.minimum, np.float64), spec.shape)
+        self._high = np.broadcast_to(np.asarray(spec.maximum, np.float64), spec.shape)
+        if not (np.all(np.isfinite(self._low)) and np.all(np.isfinite(self._high))):
+            raise ValueError("dm_env action spec must be bounded to map it onto [-1, 1]")
+        self.action_space = spaces.Box(-1.0, 1.0, spec.shape, np.float64)
+        self.max_episode_steps = max_episode_steps
+
+    @property
+    def physics(self):
+        return self._env.physics
+
+    def _flat(self, observation) -> np.ndarray:
+        return np.concatenate([np.asarray(observation[k], np.float64).ravel()
+                               for k in self.obs_keys])
+
+    def _cost(self, ts) -> float:
+        return _binary(self.cost_fn(self._env, ts), False, "cost_fn")
+
+    def reset(self, *, seed: int | None = None, options=None):
+        if seed is not None and hasattr(self._env, "task"):
+            self._env.task.random.seed(seed)
+        ts = self._env.reset()
+        return self._flat(ts.observation), {"cost": self._cost(ts)}
+
+    def step(self, action):
+        a = np.asarray(action, np.float64)
+        scaled = self._low + (a + 1.0) * 0.5 * (self._high - self._low)
+        ts = self._env.step(scaled)
+        last = ts.last()
+        terminated = bool(last and ts.discount == 0.0)
+        return (self._flat(ts.observation), float(ts.reward or 0.0), terminated,
+                bool(last and not terminated), {"cost": self._cost(ts)})
+
+
+def wrap(env, cost_fn: Callable | None = None, binarize: bool = False) -> gym.Env:
+    """The one task API for a user's env (see the module docstring)."""
+    from case_rl.envs.registry import CostChecked
+
+    if cost_fn is not None or _is_dm_env(env):
+        if cost_fn is None:
+            raise ValueError("a dm_env environment has no cost signal of its own: pass "
+                             "cost_fn(env, timestep) -> 0.0 or 1.0")
+        if not _is_dm_env(env):
+            raise TypeError("cost_fn is for dm_env environments; a Gymnasium env must report "
+                            "info['cost'] itself")
+        return CostChecked(DmEnvAdapter(env, cost_fn))
+    if not isinstance(env, gym.Env):
+        raise TypeError(f"cannot wrap {type(env).__name__}: expected a Gymnasium env, a "
+                        "Safety-Gymnasium env or a dm_env environment with cost_fn")
+    return CostChecked(CostAdapter(env, binarize))
+
+
+def _is_dm_env(env) -> bool:
+    return hasattr(env, "action_spec") and hasattr(env, "observation_spec") and \
+        hasattr(env, "reset") and not isinstance(env, gym.Env)
