@@ -156,3 +156,33 @@ def test_damaged_artifact_is_rejected(tiny_runs, tmp_path):
     with pytest.raises(DeployError, match="not a case-rl policy artifact"):
         load(tmp_path / "junk.zip")
     assert meta["format"] == "case-rl-policy-v1"
+
+
+def test_sweep_on_ray_skips_finished_and_resumes_interrupted(tmp_path):
+    from case_rl.experiments.sweep import plan, sweep
+    from conftest import TINY
+
+    out = tmp_path / "sweep"
+    sets = TINY + ["filter.warmup_episodes=0"]
+    first = dict(sweep(["case"], ["quad2d-stab"], [0, 1], steps=60, out=out, overrides=sets,
+                       log=lambda *_: None))
+    assert sorted(first.values()) == ["finished", "finished"]
+    s0, s1 = out / "case" / "quad2d-stab" / "s0", out / "case" / "quad2d-stab" / "s1"
+    rows_s0 = _csv(s0 / "metrics.csv")
+    # make s1 look interrupted: no final parameters, its checkpoint still there
+    (s1 / "final_params.eqx").unlink()
+    assert [j[2] for j in plan(["case"], ["quad2d-stab"], [0, 1], 60, out, sets)] == \
+        ["done", "resume"]
+    second = dict(sweep(["case"], ["quad2d-stab"], [0, 1], steps=60, out=out, overrides=sets,
+                        log=lambda *_: None))
+    assert second[str(s0)] == "skipped (finished)"
+    assert second[str(s1)] == "resumed and finished"
+    assert _csv(s0 / "metrics.csv") == rows_s0  # the finished run was not redone
+    assert (s1 / "final_params.eqx").exists()
+
+
+def test_sweep_rejects_unknown_algorithm(tmp_path):
+    from case_rl.experiments.sweep import plan
+
+    with pytest.raises(ValueError, match="unknown algorithm.*accepted: case, case-nofilter"):
+        plan(["sac-lag"], ["quad2d-stab"], [0], 10, tmp_path)

@@ -53,3 +53,27 @@ def test_safety_target_ignores_termination():
     assert float(paper[1]) == pytest.approx(1 + 0.9 * (0.25 * 4 + 0.75 * paper[2]))
     assert float(variant[1]) == pytest.approx(1.0)
     assert float(paper[1]) > float(variant[1])
+
+
+def test_safety_target_starts_with_the_state_own_cost():
+    """C(s_t) = I(s_t) + gamma_safe (...) (appendix A): the cost sequence of the safety
+    target is I(s_0) (the start's, from the buffer), then the model's I of each reached
+    state; the reward target keeps the transition reward r_t."""
+    from case_rl.agents.critics import member_returns
+    from case_rl.agents.imagination import Trajectory
+    from case_rl.config import CriticConfig
+
+    h, n = 2, 1
+    transition_cost = jnp.array([[[1.0], [0.0]]])  # [B=1, H, N]: I(s_1) = 1, I(s_2) = 0
+    start_cost = jnp.array([[0.0]])
+    state_costs = jnp.concatenate([start_cost[:, None], transition_cost[:, :-1]], axis=1)
+    traj = Trajectory(states=jnp.zeros((1, h + 1, n, 3)), actions=jnp.zeros((1, h, n, 1)),
+                      log_probs=jnp.zeros((1, h, n)), rewards=jnp.ones((1, h, n)),
+                      costs=transition_cost, terminations=jnp.zeros((1, h, n)),
+                      state_costs=state_costs)
+    cfg = CriticConfig(safety_gamma=0.9, safety_td_lambda=0.5, gamma=0.9, td_lambda=0.5)
+    vs = jnp.array([[[0.0], [2.0], [4.0]]])  # v_safe(s_0..s_2)
+    _, cost_returns = member_returns(traj, jnp.zeros((1, h + 1, n)), vs, cfg)
+    c1 = 1.0 + 0.9 * 4.0  # I(s_1) = 1, then bootstrap v(s_2)
+    c0 = 0.0 + 0.9 * (0.5 * 2.0 + 0.5 * c1)  # I(s_0) = 0
+    np.testing.assert_allclose(cost_returns[0, :, 0], [c0, c1], rtol=1e-6)

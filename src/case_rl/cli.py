@@ -104,6 +104,21 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        print("case-rl: error: sweeps need Ray: pip install 'case-rl[sweep]'", file=sys.stderr)
+        return 2
+    from case_rl.experiments.sweep import sweep
+
+    results = sweep(args.algos, args.tasks, args.seeds, steps=args.steps, out=args.out,
+                    address=args.address, cpus_per_run=args.cpus_per_run,
+                    gpus_per_run=args.gpus_per_run, overrides=args.set or ())
+    failed = [r for r in results if r[1].startswith("failed")]
+    return 1 if failed else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="case-rl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -162,6 +177,20 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="override a filter value for deployment, e.g. filter.eps_safe=1.0")
     ex.set_defaults(func=cmd_export)
+
+    sw = sub.add_parser("sweep", help="methods x tasks x seeds on Ray (resumable)")
+    sw.add_argument("--algos", nargs="+", default=["case"],
+                    help="case, case-nofilter, case-mean, case-notail, case-safety-termination")
+    sw.add_argument("--tasks", nargs="+", default=["quad2d-stab"])
+    sw.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
+    sw.add_argument("--steps", type=int, help="environment steps per run")
+    sw.add_argument("--out", default="sweeps/default", help="OUT/{algo}/{task}/s{seed}")
+    sw.add_argument("--address", help="an existing Ray cluster (default: a local Ray)")
+    sw.add_argument("--cpus-per-run", type=float, default=1.0)
+    sw.add_argument("--gpus-per-run", type=float, default=0.0)
+    sw.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="config override applied to every run")
+    sw.set_defaults(func=cmd_sweep)
 
     args = parser.parse_args(argv)
     try:

@@ -62,9 +62,14 @@ class CriticConfig:
     batch_size: int = 64  # not in paper: real start states per imagined-rollout batch
     grad_clip: float = 100.0  # not in paper
     safety_uses_termination: bool = False  # appendix A, figure 5a ablation when true
-    normalize_inputs: bool = True  # not in paper: standardise states with the model's stats
+    normalize_inputs: bool = False  # not in paper: standardise states with the model's stats
+    # not in paper: share of critic start states moved by 1..filter.plan_steps random
+    # actions, so the critic is trained where eq. (5)'s plans take it
+    random_action_starts: float = 0.0
 
     def validate(self) -> None:
+        if not 0.0 <= self.random_action_starts <= 1.0:
+            raise ConfigError("critic.random_action_starts must lie in [0, 1]")
         _positive(self, "horizon", "hidden_layers", "hidden_units", "batch_size",
                   "learning_rate", "grad_clip")
         _unit(self, "gamma", "td_lambda", "safety_gamma", "safety_td_lambda", "polyak")
@@ -90,7 +95,7 @@ class ActorConfig:
     lagrange_init: float = 0.0  # not in paper
     # l of eq. (1); None = the task's own default (envs registry).
     cost_limit: float | None = None
-    normalize_inputs: bool = True  # not in paper: standardise states with the model's stats
+    normalize_inputs: bool = False  # not in paper: standardise states with the model's stats
 
     def validate(self) -> None:
         _positive(self, "hidden_layers", "hidden_units", "batch_size", "learning_rate",

@@ -17,7 +17,7 @@ import optax
 
 from case_rl.agents.actor import actor_loss, lagrange_update
 from case_rl.agents.critics import critic_loss, critic_targets, init_critic_ensemble
-from case_rl.agents.imagination import imagine_ensemble
+from case_rl.agents.imagination import imagine_ensemble, random_action_branches
 from case_rl.agents.policy import init_policy, policy_mean_action, policy_sample
 from case_rl.agents.safety_filter import FilterFns, FilterResult, safety_filter
 from case_rl.config import CASEConfig
@@ -73,10 +73,15 @@ def act_step(params: CASEParams, obs, key, cfg: CASEConfig, eps_safe: float, exp
     return result, a_t
 
 
-def critic_step(params: CASEParams, opt_state, starts, key, cfg: CASEConfig):
+def critic_step(params: CASEParams, opt_state, starts, start_costs, key, cfg: CASEConfig):
     """One critic update: imagine from real states, TD(lambda) targets, regress, Polyak."""
+    if cfg.critic.random_action_starts > 0:
+        key, sub = jax.random.split(key)
+        starts, start_costs = random_action_branches(
+            params.model, params.stats, starts, start_costs, sub, cfg.filter.plan_steps,
+            cfg.critic.random_action_starts, cfg.model)
     traj = imagine_ensemble(params.policy, params.model, params.stats, starts, key,
-                            cfg.critic.horizon, cfg.actor, cfg.model)
+                            cfg.critic.horizon, cfg.actor, cfg.model, start_costs)
     returns, cost_returns = critic_targets(traj, params.value_target, params.safety_target,
                                            params.stats, cfg.critic)
     critics = (params.value, params.safety)
@@ -175,15 +180,16 @@ class CASEAgent:
 
         n_up = cfg.train.updates_per_episode
         # one host->device copy for all updates of this episode
-        starts = jnp.asarray(buffer.start_states(n_up, cfg.critic.batch_size, safe_only=False))
+        starts, start_costs = map(jnp.asarray, buffer.start_states(
+            n_up, cfg.critic.batch_size, safe_only=False, with_costs=True))
         safe_starts = jnp.asarray(buffer.start_states(n_up, cfg.actor.batch_size,
                                                       safe_only=True))
         t_critic = t_actor = 0.0
         for j in range(n_up):
             t0 = time.perf_counter()
             self.params, critic_opt, c_info = self._critic_step(
-                self.params, self.opt_states.critics, starts[j], self._next_key(),
-                cfg)
+                self.params, self.opt_states.critics, starts[j], start_costs[j],
+                self._next_key(), cfg)
             jax.block_until_ready(self.params.value)
             t1 = time.perf_counter()
             self.params, policy_opt, a_info = self._actor_step(

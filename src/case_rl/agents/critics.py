@@ -37,7 +37,7 @@ def member_returns(traj: Trajectory, values, safety_values, cfg: CriticConfig):
     disc_c = safety_discounts(cfg.safety_gamma, traj.terminations, cfg.safety_uses_termination)
     td = jax.vmap(td_lambda_returns, in_axes=(0, 0, 0, None))
     returns = td(traj.rewards, values, disc_r, cfg.td_lambda)
-    cost_returns = td(traj.costs, safety_values, disc_c, cfg.safety_td_lambda)
+    cost_returns = td(traj.state_costs, safety_values, disc_c, cfg.safety_td_lambda)
     return returns, cost_returns
 
 

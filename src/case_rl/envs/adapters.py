@@ -23,7 +23,10 @@ from gymnasium import spaces
 
 
 def _binary(cost, binarize: bool, where: str) -> float:
-    cost = float(cost)
+    arr = np.asarray(cost, dtype=np.float64)
+    if arr.size != 1:
+        raise ValueError(f"{where}: cost must be one number, got shape {arr.shape}")
+    cost = float(arr.item())
     if binarize:
         return float(cost > 0.0)
     if cost not in (0.0, 1.0):

@@ -129,7 +129,9 @@ class Quad2DEnv(gym.Env):
         elif self.init_state == "inside":
             self.state = self.np_random.uniform(INSIDE_LOW, INSIDE_HIGH)
             if self.task == "track":
-                self.state = self.state - STAB_GOAL + self.reference[0]
+                # around the reference's first *position*; its velocity (w = 1.26 m/s in
+                # x and z) is outside the box, so a start there would be unsafe
+                self.state[[0, 2]] += self.reference[0][[0, 2]] - STAB_GOAL[[0, 2]]
         else:
             self.state = ORIGINAL_NOMINAL + self.np_random.uniform(
                 ORIGINAL_NOISE_LOW, ORIGINAL_NOISE_HIGH)

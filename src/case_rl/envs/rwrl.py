@@ -27,18 +27,18 @@ import numpy as np
 
 
 def cartpole_slider_pos(physics, c: float) -> bool:
-    return bool(abs(physics.named.data.qpos["slider"]) < c * 2.0)  # swingup track 2 m
+    return bool(abs(np.asarray(physics.named.data.qpos["slider"]).item()) < c * 2.0)  # swingup track 2 m
 
 
 def cartpole_balance_velocity(physics, c: float) -> bool:
-    angle = physics.named.data.qpos["hinge_1"]
-    ang_vel = physics.named.data.qvel["hinge_1"]
+    angle = np.asarray(physics.named.data.qpos["hinge_1"]).item()
+    ang_vel = np.asarray(physics.named.data.qvel["hinge_1"]).item()
     a, v = 2.0 * (1.0 - c) + 0.15, 0.5 * c
     return not (math.cos(angle) > math.cos(a) and abs(ang_vel) > v)
 
 
 def cartpole_slider_accel(physics, c: float) -> bool:
-    return bool(abs(physics.named.data.qacc["slider"]) < c * 130.0)
+    return bool(abs(np.asarray(physics.named.data.qacc["slider"]).item()) < c * 130.0)
 
 
 WALKER_JOINTS = ["right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle"]
@@ -56,7 +56,7 @@ def walker_joint_angle(physics, c: float) -> bool:
 
 
 def walker_dangerous_fall(physics, c: float) -> bool:
-    return bool(-physics.named.data.xmat["torso", "zx"] > -0.5 * c)
+    return bool(-np.asarray(physics.named.data.xmat["torso", "zx"]).item() > -0.5 * c)
 
 
 def walker_torso_upright(physics, c: float) -> bool:

@@ -51,8 +51,9 @@ class ReplayBuffer:
         weights = self.boot[idx, np.arange(members)[None, :, None]]
         return batches, weights
 
-    def start_states(self, updates: int, n: int, safe_only: bool) -> np.ndarray:
-        """[updates, n, obs] real states; with ``safe_only`` only states with I(s) = 0."""
+    def start_states(self, updates: int, n: int, safe_only: bool, with_costs: bool = False):
+        """[updates, n, obs] real states; with ``safe_only`` only states with I(s) = 0;
+        with ``with_costs`` also their I(s) ([updates, n])."""
         if safe_only:
             pool = np.flatnonzero(self.view("obs_cost") == 0.0)
             if pool.size == 0:
@@ -61,6 +62,8 @@ class ReplayBuffer:
         else:
             pool = np.arange(self.size)
         idx = pool[self.rng.integers(0, pool.size, size=(updates, n))]
+        if with_costs:
+            return self.data["obs"][idx], self.data["obs_cost"][idx]
         return self.data["obs"][idx]
 
     def state_dict(self) -> dict:

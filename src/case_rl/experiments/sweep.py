@@ -1,0 +1,104 @@
+"""``case-rl sweep``: methods x tasks x seeds on Ray, one run directory per combination.
+
+``OUT/{algo}/{task}/s{seed}`` holds an ordinary ``case-rl train`` run. Started again, the
+same sweep skips finished runs (``final_params.eqx`` present and the step budget reached)
+and resumes interrupted ones from their checkpoints, so a dead machine costs at most the
+episodes since each run's last checkpoint. Ray is an optional extra:
+``pip install 'case-rl[sweep]'``; ``--address`` joins an existing cluster.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+# algorithm name -> config overrides. Baselines (SAC/TD3-Lagrangian, PID, LOOP, Recovery RL)
+# are not implemented yet; CASE and the paper's ablations (appendix A) are.
+ALGOS = {
+    "case": [],
+    "case-nofilter": ["filter.enabled=false"],
+    "case-mean": ["filter.pessimism=mean"],
+    "case-notail": ["filter.base_policy_tail=false"],
+    "case-safety-termination": ["critic.safety_uses_termination=true"],
+}
+
+
+def run_status(run_dir: Path, total_steps: int) -> str:
+    """``done``, ``resume`` (a checkpoint to continue from) or ``new``."""
+    from case_rl.training.checkpoint import find
+
+    metrics = run_dir / "metrics.csv"
+    if (run_dir / "final_params.eqx").exists() and metrics.exists():
+        with metrics.open() as f:
+            rows = list(csv.DictReader(f))
+        if rows and int(rows[-1]["env_steps"]) >= total_steps:
+            return "done"
+    return "resume" if find(run_dir) is not None else "new"
+
+
+def plan(algos, tasks, seeds, steps: int | None, out: Path, overrides=()):
+    """[(run_dir, config, status)] for the grid; errors before anything starts."""
+    from case_rl.config import CASEConfig
+    from case_rl.envs import get_spec
+
+    unknown = [a for a in algos if a not in ALGOS]
+    if unknown:
+        raise ValueError(f"unknown algorithm(s) {unknown}; accepted: {', '.join(ALGOS)}")
+    for t in tasks:
+        get_spec(t)
+    jobs = []
+    for algo in algos:
+        for task in tasks:
+            for seed in seeds:
+                sets = [f"train.task={task}", f"train.seed={seed}", *ALGOS[algo], *overrides]
+                if steps is not None:
+                    sets.append(f"train.total_steps={steps}")
+                cfg = CASEConfig().with_overrides(sets)
+                run_dir = out / algo / task / f"s{seed}"
+                jobs.append((run_dir, cfg, run_status(run_dir, cfg.train.total_steps)))
+    return jobs
+
+
+def train_one(run_dir: str, cfg_dict: dict, resume: bool) -> str:
+    """One grid cell, in a Ray worker (or in-process)."""
+    from case_rl.config import CASEConfig
+    from case_rl.training.trainer import Trainer
+
+    cfg = CASEConfig.from_dict(cfg_dict)
+    Trainer(cfg, run_dir, show_progress=False).train(resume=resume)
+    return run_dir
+
+
+def sweep(algos, tasks, seeds, steps=None, out="sweeps/default", address=None,
+          cpus_per_run: float = 1.0, gpus_per_run: float = 0.0, overrides=(),
+          log=print) -> list[tuple[str, str]]:
+    """Runs the grid; returns [(run_dir, what happened)]."""
+    import ray
+
+    out = Path(out)
+    jobs = plan(algos, tasks, seeds, steps, out, overrides)
+    todo = [(d, c, s) for d, c, s in jobs if s != "done"]
+    result = [(str(d), "skipped (finished)") for d, _, s in jobs if s == "done"]
+    for d, _, s in jobs:
+        log(f"{'skip' if s == 'done' else s:>6}  {d}")
+    if not todo:
+        return result
+    ray.init(address=address, include_dashboard=False, ignore_reinit_error=True,
+             log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run)(train_one)
+        refs = {remote.remote(str(d), c.to_dict(), s == "resume"): (d, s) for d, c, s in todo}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            d, s = refs[ready[0]]
+            try:
+                ray.get(ready[0])
+                what = "resumed and finished" if s == "resume" else "finished"
+            except ray.exceptions.RayError as e:  # report, keep the other runs going
+                what = f"failed: {e}"
+            log(f"{what}: {d}")
+            result.append((str(d), what))
+    finally:
+        ray.shutdown()
+    return result
