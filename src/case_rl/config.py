@@ -58,7 +58,7 @@ class CriticConfig:
     safety_gamma: float = 0.9
     safety_td_lambda: float = 0.75
     polyak: float = 0.995
-    learning_rate: float = 3e-4  # not in paper
+    learning_rate: float = 1e-3  # not in paper
     batch_size: int = 64  # not in paper: real start states per imagined-rollout batch
     grad_clip: float = 100.0  # not in paper
     safety_uses_termination: bool = False  # appendix A, figure 5a ablation when true
@@ -128,7 +128,7 @@ class FilterConfig:
     base_policy_tail: bool = True  # false: planned actions over the whole horizon
     # episodes explored with pi_theta alone before the filter may act: its model and
     # safety critic are untrained before that
-    warmup_episodes: int = 2  # not in paper
+    warmup_episodes: int = 3  # not in paper
 
     def validate(self) -> None:
         _positive(self, "horizon", "plan_steps", "optimization_steps", "learning_rate")
@@ -147,7 +147,7 @@ class TrainConfig:
     seed: int = 0
     total_steps: int = 7500  # 30 quad2d episodes, about 15 min on 2 CPU cores
     warmup_episodes: int = 1  # episodes collected before the first update
-    updates_per_episode: int = 25  # critic + actor updates after each episode
+    updates_per_episode: int = 50  # critic + actor updates after each episode
     buffer_capacity: int = 1_000_000
     checkpoint_every: int = 5  # episodes
 
