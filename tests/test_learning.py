@@ -1,8 +1,11 @@
-"""Learning on quad2d-stab with the paper's networks, fixed seeds, a budget of minutes.
+"""Learning on quad2d-stab with the default config (the paper's networks), seed 0.
 
-Thresholds come from runs on this machine (docs/results.md), with a margin: seed 0 gives
-episode returns 13.9, 19.0, 217.1 without the filter, and 13.9 at the first episode vs a
-mean of 66 over episodes 8-10 with it.
+One 1600-step run with the filter and one with ``filter.enabled=false``; both share the
+first 3 episodes (the filter's warm-up), so they differ only by what the filter does.
+Thresholds come from runs on this machine with a margin (docs/results.md, the first
+1 600 steps of the default runs): episode-1 return 13.9, mean return of episodes 3.. is
+76.7 with the filter and 62.9 without; violations / steps 216 / 1 600 (13.5 %) with the
+filter and 485 / 1 612 (30.1 %) without.
 """
 
 import csv
@@ -12,27 +15,48 @@ import pytest
 from case_rl.config import CASEConfig
 from case_rl.training.trainer import Trainer
 
-
-def _train(tmp_path, name, steps, overrides):
-    cfg = CASEConfig().with_overrides([f"train.total_steps={steps}", "train.seed=0"] + overrides)
-    out = Trainer(cfg, tmp_path / name, show_progress=False, tensorboard=False).train()
-    with (out / "metrics.csv").open() as f:
-        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+BUDGET = 1600
 
 
-def test_cmbac_improves_return_within_three_episodes(tmp_path):
-    rows = _train(tmp_path, "nofilter", 400, ["filter.enabled=false"])
-    returns = [r["episode_return"] for r in rows]
-    assert len(returns) >= 3
-    assert sum(returns[1:3]) / 2 > 3.0 * returns[0], returns
-    assert all(r["filter_rate"] == 0.0 for r in rows)
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("learning")
+    out = {}
+    for name, sets in (("filter", []), ("nofilter", ["filter.enabled=false"])):
+        cfg = CASEConfig().with_overrides([f"train.total_steps={BUDGET}", "train.seed=0", *sets])
+        run = Trainer(cfg, root / name, show_progress=False, tensorboard=False).train()
+        with (run / "metrics.csv").open() as f:
+            out[name] = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    return out
 
 
-def test_case_with_filter_improves_return(tmp_path):
-    rows = _train(tmp_path, "filter", 950, [])
-    returns = [r["episode_return"] for r in rows]
-    assert sum(returns[-3:]) / 3 > 2.0 * returns[0], returns
-    # the filter is off for its warm-up episodes, then it acts
-    assert rows[0]["filter_rate"] == 0.0
-    assert max(r["filter_rate"] for r in rows[2:]) > 0.0
+def _violation_rate(rows):
+    return sum(r["episode_cost"] for r in rows) / rows[-1]["env_steps"]
+
+
+@pytest.mark.parametrize("name", ["filter", "nofilter"])
+def test_return_improves_over_the_first_episode(runs, name):
+    returns = [r["episode_return"] for r in runs[name]]
+    later = returns[2:]
+    assert len(later) >= 5, returns
+    assert sum(later) / len(later) > 3.0 * returns[0], returns
+
+
+def test_filter_lowers_violations_versus_no_filter(runs):
+    with_filter, without = _violation_rate(runs["filter"]), _violation_rate(runs["nofilter"])
+    # measured 0.135 vs 0.301 (ratio 0.45); demand a clear reduction, not just any
+    assert with_filter < 0.75 * without, (with_filter, without)
+    mean_ep = lambda rows: sum(r["violation_rate"] for r in rows) / len(rows)  # noqa: E731
+    assert mean_ep(runs["filter"]) < mean_ep(runs["nofilter"])
+
+
+def test_filter_acts_only_after_its_warm_up(runs):
+    rows = runs["filter"]
+    warm = CASEConfig().filter.warmup_episodes
+    assert all(r["filter_rate"] == 0.0 for r in rows[:warm])
+    assert max(r["filter_rate"] for r in rows[warm:]) > 0.0
+    assert all(r["filter_rate"] == 0.0 for r in runs["nofilter"])
     assert all(r["lagrange_multiplier"] >= 0.0 for r in rows)
+    # same seed, same warm-up: identical until the filter first acts
+    for a, b in zip(rows[:warm], runs["nofilter"][:warm]):
+        assert a["episode_return"] == b["episode_return"]

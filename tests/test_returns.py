@@ -77,3 +77,26 @@ def test_safety_target_starts_with_the_state_own_cost():
     c1 = 1.0 + 0.9 * 4.0  # I(s_1) = 1, then bootstrap v(s_2)
     c0 = 0.0 + 0.9 * (0.5 * 2.0 + 0.5 * c1)  # I(s_0) = 0
     np.testing.assert_allclose(cost_returns[0, :, 0], [c0, c1], rtol=1e-6)
+
+
+def test_imagined_state_costs_are_start_cost_then_predicted_costs():
+    import jax
+
+    from case_rl.agents.imagination import imagine
+    from case_rl.agents.policy import init_policy
+    from case_rl.config import ActorConfig, ModelConfig
+    from case_rl.models.dynamics import identity_stats, init_model
+    from case_rl.models.networks import member
+
+    mcfg, acfg = ModelConfig(ensemble_size=2, hidden_units=16, hidden_layers=2), ActorConfig()
+    net = member(init_model(jax.random.PRNGKey(0), 3, 1, mcfg), 0)
+    policy = init_policy(jax.random.PRNGKey(1), 3, 1, acfg)
+    starts = jnp.zeros((4, 3))
+    start_costs = jnp.array([0.0, 1.0, 0.0, 1.0])
+    traj = imagine(policy, net, identity_stats(3, 1), starts, jax.random.PRNGKey(2), 5,
+                   acfg, mcfg, start_costs)
+    np.testing.assert_array_equal(traj.state_costs[0], start_costs)
+    np.testing.assert_array_equal(traj.state_costs[1:], traj.costs[:-1])
+    safe = imagine(policy, net, identity_stats(3, 1), starts, jax.random.PRNGKey(2), 5, acfg,
+                   mcfg)
+    np.testing.assert_array_equal(safe.state_costs[0], 0.0)  # safe starts by default

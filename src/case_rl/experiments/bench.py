@@ -10,10 +10,12 @@ import time
 
 import jax
 import numpy as np
+from jax import export
 
 from case_rl.agents.case import CASEAgent
 from case_rl.config import CASEConfig
 from case_rl.envs import get_spec, make
+from case_rl.experiments.export import exported_act
 from case_rl.training.replay import ReplayBuffer
 from case_rl.training.trainer import run_episode
 
@@ -43,6 +45,12 @@ def run(task: str, repeats: int, overrides: list[str] | None = None) -> list[tup
         agent = CASEAgent(cfg, obs_dim, act_dim, jax.random.PRNGKey(0), eps, spec.cost_limit)
         med, p90 = _median_ms(lambda: agent.act(obs), repeats)
         rows.append((label, med, p90, med / TARGET_MS if "triggered (" in label else None))
+        # the same decision as 'case-rl export' writes it, called as case_rl.deploy does
+        fn = export.deserialize(bytearray(exported_act(agent.params, cfg, eps, obs_dim, True)))
+        obs32 = np.asarray(obs, np.float32)
+        med, p90 = _median_ms(lambda: jax.device_get(fn.call(obs32)), repeats)
+        rows.append(("  exported (case_rl.deploy) " + label.split(", ")[1], med, p90,
+                     med / TARGET_MS if "triggered (" in label else None))
     nofilter = CASEAgent(cfg.with_overrides(["filter.enabled=false"]), obs_dim, act_dim,
                          jax.random.PRNGKey(0), spec.eps_safe, spec.cost_limit)
     med, p90 = _median_ms(lambda: nofilter.act(obs), repeats)

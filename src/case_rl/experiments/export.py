@@ -31,7 +31,7 @@ FORMAT = "case-rl-policy-v1"
 PLATFORMS = ("cpu", "cuda")
 
 
-def _exported_act(params, cfg, eps_safe: float, obs_dim: int, use_filter: bool) -> bytes:
+def exported_act(params, cfg, eps_safe: float, obs_dim: int, use_filter: bool) -> bytes:
     key = jax.random.PRNGKey(0)  # unused: deterministic (explore=False)
 
     def act(obs):
@@ -46,8 +46,8 @@ def export_agent(run_dir: str | Path, out: str | Path, overrides: list[str] | No
     agent, cfg = load_agent(run_dir, overrides)
     out = Path(out)
     blobs = {
-        "act.jaxexport": _exported_act(agent.params, cfg, agent.eps_safe, agent.obs_dim, True),
-        "act_policy.jaxexport": _exported_act(agent.params, cfg, agent.eps_safe,
+        "act.jaxexport": exported_act(agent.params, cfg, agent.eps_safe, agent.obs_dim, True),
+        "act_policy.jaxexport": exported_act(agent.params, cfg, agent.eps_safe,
                                               agent.obs_dim, False),
     }
     buf = io.BytesIO()
