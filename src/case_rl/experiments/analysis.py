@@ -58,6 +58,20 @@ def load_run(run_dir: str | Path) -> dict:
             "violation_rate": col("violation_rate")}
 
 
+def _save(fig, out) -> list[Path]:
+    """OUT.png and OUT.pdf (the suffix of OUT, if any, is replaced)."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    paths = [out.with_suffix(".png"), out.with_suffix(".pdf")]
+    for p in paths:
+        fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return paths
+
+
 def _get(d: dict, dotted: str):
     sec, key = dotted.split(".")
     return d.get(sec, {}).get(key)
@@ -125,14 +139,7 @@ def plot_runs(run_dirs, out: str | Path) -> list[Path]:
         axes[1, j].set_ylabel("violation rate during exploration [%]")
         axes[1, j].set_xlabel("environment steps")
         axes[0, j].legend(fontsize=7)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    paths = [out.with_suffix(".png"), out.with_suffix(".pdf")]
-    for p in paths:
-        fig.savefig(p, dpi=120)
-    plt.close(fig)
-    return paths
+    return _save(fig, out)
 
 
 def report_rows(run_dirs) -> list[dict]:
@@ -202,11 +209,4 @@ def plot_episode(eval_dir: str | Path, episode: int, out: str | Path) -> list[Pa
         ax.set_ylim(-1.05, 1.05)
         ax.legend(fontsize=7)
     axes[-1].set_xlabel("step")
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    paths = [out.with_suffix(".png"), out.with_suffix(".pdf")]
-    for p in paths:
-        fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return paths
+    return _save(fig, out)
