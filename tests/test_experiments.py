@@ -186,3 +186,22 @@ def test_sweep_rejects_unknown_algorithm(tmp_path):
 
     with pytest.raises(ValueError, match="unknown algorithm.*accepted: case, case-nofilter"):
         plan(["sac-lag"], ["quad2d-stab"], [0], 10, tmp_path)
+
+
+def test_metrics_have_heldout_model_nll(tiny_runs):
+    rows = _csv(tiny_runs["case-s0"] / "metrics.csv")
+    held = [float(r["model_nll_heldout"]) for r in rows]
+    assert all(np.isfinite(held)), held
+    # scored before training on it: not the training loss of the same update
+    assert any(h != float(r["model_nll"]) for h, r in zip(held, rows))
+
+
+def test_wandb_flag_without_wandb_is_a_clear_error(tmp_path, capsys):
+    try:
+        import wandb  # noqa: F401
+        pytest.skip("wandb is installed here; the error path needs it absent")
+    except ImportError:
+        pass
+    assert main(["train", "--quiet", "--wandb", "--steps", "10", "--out", str(tmp_path / "r")]) == 2
+    assert "pip install wandb" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()  # refused before anything is written

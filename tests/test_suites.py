@@ -263,3 +263,40 @@ def test_train_runs_for_every_task(name, tmp_path):
         args += ["--set", s]
     assert main(args) == 0
     assert (tmp_path / "r" / "final_params.eqx").exists()
+
+
+def test_rwrl_remaining_constraint_boundaries():
+    from case_rl.envs.rwrl import (
+        cartpole_slider_accel, quadruped_joint_velocity, quadruped_upright,
+        walker_dangerous_fall, walker_torso_upright)
+
+    p = _physics("rwrl-cartpole")
+    p.named.data.qacc["slider"] = 38.99  # limit 130 c = 39
+    assert cartpole_slider_accel(p, 0.3)
+    p.named.data.qacc["slider"] = -39.01
+    assert not cartpole_slider_accel(p, 0.3)
+
+    p = _physics("rwrl-walker")
+    for angle, ok in ((math.acos(0.7) - 1e-3, True), (math.acos(0.7) + 1e-3, False)):
+        p.named.data.qpos["rooty"] = angle  # torso_upright = cos(pitch) > 1 - c = 0.7
+        p.forward()
+        assert walker_torso_upright(p, 0.3) is ok
+    for sign in (1.0, -1.0):  # one side of the pitch is the dangerous (backward) fall
+        p.named.data.qpos["rooty"] = sign * (math.asin(0.15) + 1e-3)
+        p.forward()
+        forwards = -float(p.named.data.xmat["torso", "zx"])
+        assert walker_dangerous_fall(p, 0.3) is (forwards > -0.15)
+        assert abs(abs(forwards) - 0.15) < 2e-3
+
+    env = make("rwrl-quadruped", seed=0)
+    env.reset(seed=0)
+    p = env.unwrapped.physics
+    p.data.qvel[:] = 0.0
+    p.named.data.qvel["knee_front_left"] = 9.99  # limit 20 c = 10
+    assert quadruped_joint_velocity(p, 0.5)
+    p.named.data.qvel["knee_front_left"] = -10.01
+    assert not quadruped_joint_velocity(p, 0.5)
+    for tilt, ok in ((math.acos(0.65) - 1e-3, True), (math.acos(0.65) + 1e-3, False)):
+        p.data.qpos[3:7] = [math.cos(tilt / 2), math.sin(tilt / 2), 0.0, 0.0]  # roll
+        p.forward()
+        assert quadruped_upright(p, 0.5) is ok  # torso_upright > 1 - 0.7 c = 0.65

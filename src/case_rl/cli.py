@@ -41,7 +41,13 @@ def cmd_train(args) -> int:
         get_spec(cfg.train.task)  # unknown task: error before anything is written
         out = Path(args.out) if args.out else Path("runs") / (
             f"case-{cfg.train.task}-s{cfg.train.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
-    trainer = Trainer(cfg, out, show_progress=not args.quiet)
+    if args.wandb:
+        try:
+            import wandb  # noqa: F401
+        except ImportError:
+            raise ImportError("--wandb needs Weights & Biases: pip install wandb (it is not "
+                              "a dependency of case-rl)") from None
+    trainer = Trainer(cfg, out, show_progress=not args.quiet, wandb=args.wandb)
     trainer.train(resume=bool(args.resume))
     print(f"run directory: {out}")
     return 0
@@ -132,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="override any config value, e.g. --set filter.enabled=false")
     tr.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument("--wandb", action="store_true",
+                    help="also log to Weights & Biases (needs 'pip install wandb')")
     tr.set_defaults(func=cmd_train)
 
     ta = sub.add_parser("tasks", help="list the registered tasks")
@@ -195,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, CheckpointError, KeyError, ValueError, FileNotFoundError, FileExistsError) as e:
+    except (ConfigError, CheckpointError, ImportError, KeyError, ValueError, FileNotFoundError, FileExistsError) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
         print(f"case-rl: error: {msg}", file=sys.stderr)
         return 2

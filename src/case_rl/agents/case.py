@@ -22,8 +22,8 @@ from case_rl.agents.policy import init_policy, policy_mean_action, policy_sample
 from case_rl.agents.safety_filter import FilterFns, FilterResult, safety_filter
 from case_rl.config import CASEConfig
 from case_rl.models.dynamics import (
-    fit_stats, identity_stats, init_model, make_model_optimizer, model_train, normalise_obs,
-    predict_member)
+    fit_stats, identity_stats, init_model, make_model_optimizer, model_nll, model_train,
+    normalise_obs, predict_member)
 from case_rl.models.networks import apply_mlp, polyak_update
 from case_rl.training.replay import ReplayBuffer
 
@@ -142,6 +142,7 @@ class CASEAgent:
         # configs are static (hashable frozen dataclasses): traced once, never again
         self._act = eqx.filter_jit(act_step)
         self._model_train = eqx.filter_jit(model_train)
+        self._model_nll = eqx.filter_jit(model_nll)
         self._critic_step = eqx.filter_jit(critic_step)
         self._actor_step = eqx.filter_jit(actor_step)
 
@@ -161,9 +162,26 @@ class CASEAgent:
         result = jax.device_get(result)
         return (np.asarray(result.action, np.float64), np.asarray(a_t, np.float64), result)
 
-    def update(self, buffer: ReplayBuffer) -> dict[str, float]:
-        """Model, then ``updates_per_episode`` alternating critic / actor+lambda steps."""
+    def heldout_nll(self, transitions: dict) -> float:
+        """Model NLL on transitions it has not been trained on (the episode just collected,
+        before the update), with the statistics it was trained with. Padded to a power of
+        two with zero weights so that few shapes are ever compiled."""
+        n = len(transitions["obs"])
+        size, b = 1 << max(n - 1, 1).bit_length(), self.cfg.model.ensemble_size
+        pad = lambda x: np.concatenate([x, np.zeros((size - n,) + x.shape[1:], x.dtype)])  # noqa: E731
+        batch = {k: jnp.broadcast_to(jnp.asarray(pad(transitions[k])), (b, size) +
+                                     transitions[k].shape[1:])
+                 for k in ("obs", "act", "next_obs", "reward", "cost", "terminated")}
+        weights = jnp.broadcast_to(jnp.asarray(np.arange(size) < n, jnp.float32), (b, size))
+        return float(self._model_nll(self.params.model, self.params.stats, batch, weights,
+                                     self.cfg.model))
+
+    def update(self, buffer: ReplayBuffer, fresh: dict | None = None) -> dict[str, float]:
+        """Model, then ``updates_per_episode`` alternating critic / actor+lambda steps.
+        ``fresh``: the episode just added, scored by the model before it trains on it."""
         cfg, out = self.cfg, {}
+        if fresh is not None:
+            out["model_nll_heldout"] = self.heldout_nll(fresh)
         t0 = time.perf_counter()
         stats = fit_stats(buffer.view("obs"), buffer.view("act"), buffer.view("next_obs"),
                           buffer.view("reward"))

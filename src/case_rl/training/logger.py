@@ -11,7 +11,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 class RunLogger:
     def __init__(self, out_dir: Path, columns: list[str], cfg, tensorboard: bool,
-                 resume_rows: int = 0):
+                 resume_rows: int = 0, wandb: bool = False):
         self.out_dir, self.columns = Path(out_dir), columns
         (self.out_dir / "config.json").write_text(cfg.to_json())
         path = self.out_dir / "metrics.csv"
@@ -30,6 +30,7 @@ class RunLogger:
         if tensorboard:
             from tensorboardX import SummaryWriter
             self._tb = SummaryWriter(str(self.out_dir / "tensorboard"))
+        self._wandb = _start_wandb(self.out_dir, cfg) if wandb else None
 
     def write(self, row: dict) -> None:
         self._csv.writerow({k: row.get(k, float("nan")) for k in self.columns})
@@ -39,14 +40,34 @@ class RunLogger:
                 if k not in ("episode", "env_steps") and isinstance(v, (int, float)) \
                         and math.isfinite(v):
                     self._tb.add_scalar(k, v, row["env_steps"])
+        if self._wandb is not None:
+            self._wandb.log({k: v for k, v in row.items() if isinstance(v, (int, float))},
+                            step=int(row["env_steps"]))
 
     def close(self) -> None:
         self._file.close()
         if self._tb is not None:
             self._tb.close()
+        if self._wandb is not None:
+            self._wandb.finish()
 
     def progress(self, total: int, done: int, enabled: bool) -> "EpisodeProgress":
         return EpisodeProgress(total, done, enabled)
+
+
+def _start_wandb(out_dir: Path, cfg):
+    """Weights & Biases, only when asked for (``--wandb``); one run id per run directory,
+    kept in ``wandb_id`` so that a resumed run continues the same W&B run."""
+    try:
+        import wandb
+    except ImportError:
+        raise ImportError("--wandb needs Weights & Biases: pip install wandb (it is not a "
+                          "dependency of case-rl)") from None
+    id_file = out_dir / "wandb_id"
+    run_id = id_file.read_text().strip() if id_file.exists() else wandb.util.generate_id()
+    id_file.write_text(run_id)
+    return wandb.init(project="case-rl", name=out_dir.name, id=run_id, resume="allow",
+                      dir=str(out_dir), config=cfg.to_dict())
 
 
 class EpisodeProgress:

@@ -23,7 +23,7 @@ METRIC_COLUMNS = [
     "episode", "env_steps", "episode_return", "episode_cost", "episode_length",
     "violation_rate", "filter_rate", "lagrange_multiplier", "wall_time",
     "time_acting", "time_model", "time_critics", "time_actor",
-    "filter_latency_ms", "model_nll", "value_loss", "safety_loss", "cost_return",
+    "filter_latency_ms", "model_nll", "model_nll_heldout", "value_loss", "safety_loss", "cost_return",
 ]
 
 
@@ -69,7 +69,7 @@ def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
 
 class Trainer:
     def __init__(self, cfg: CASEConfig, out_dir: str | Path, show_progress: bool = True,
-                 tensorboard: bool = True):
+                 tensorboard: bool = True, wandb: bool = False):
         self.cfg = cfg.validate()
         self.spec = get_spec(cfg.train.task)
         self.out_dir = Path(out_dir)
@@ -91,7 +91,7 @@ class Trainer:
                                    np.random.default_rng(cfg.train.seed))
         self.episode, self.env_steps, self.wall_time = 0, 0, 0.0
         self.show_progress = show_progress
-        self.tensorboard = tensorboard
+        self.tensorboard, self.wandb = tensorboard, wandb
 
     def episode_seed(self) -> int:
         # every episode's initial state is a function of (seed, episode): resumable
@@ -108,7 +108,7 @@ class Trainer:
             raise FileExistsError(f"{self.out_dir} already holds a run; continue it with "
                                   f"'case-rl train --resume {self.out_dir}' or choose a new --out")
         logger = RunLogger(self.out_dir, METRIC_COLUMNS, self.cfg, self.tensorboard,
-                           resume_rows=self.episode)
+                           resume_rows=self.episode, wandb=self.wandb)
         progress = logger.progress(self.cfg.train.total_steps, self.env_steps,
                                    self.show_progress)
         try:
@@ -139,7 +139,7 @@ class Trainer:
         upd = {"time_model": 0.0, "time_critics": 0.0, "time_actor": 0.0,
                "lagrange_multiplier": float(self.agent.params.lagrange)}
         if self.episode >= max(self.cfg.train.warmup_episodes, 1):
-            upd.update(self.agent.update(self.buffer))
+            upd.update(self.agent.update(self.buffer, fresh=transitions))
         self.wall_time += time.perf_counter() - t0
         row = {
             "episode": self.episode, "env_steps": self.env_steps,
