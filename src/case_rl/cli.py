@@ -203,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, CheckpointError, ImportError, KeyError, ValueError, FileNotFoundError, FileExistsError) as e:
+    except (ConfigError, CheckpointError, ImportError, KeyError, ValueError, FileNotFoundError,
+            FileExistsError) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
         print(f"case-rl: error: {msg}", file=sys.stderr)
         return 2

@@ -168,9 +168,11 @@ class CASEAgent:
         two with zero weights so that few shapes are ever compiled."""
         n = len(transitions["obs"])
         size, b = 1 << max(n - 1, 1).bit_length(), self.cfg.model.ensemble_size
-        pad = lambda x: np.concatenate([x, np.zeros((size - n,) + x.shape[1:], x.dtype)])  # noqa: E731
-        batch = {k: jnp.broadcast_to(jnp.asarray(pad(transitions[k])), (b, size) +
-                                     transitions[k].shape[1:])
+        def padded(x):
+            x = np.concatenate([x, np.zeros((size - n,) + x.shape[1:], x.dtype)])
+            return jnp.broadcast_to(jnp.asarray(x), (b,) + x.shape)
+
+        batch = {k: padded(transitions[k])
                  for k in ("obs", "act", "next_obs", "reward", "cost", "terminated")}
         weights = jnp.broadcast_to(jnp.asarray(np.arange(size) < n, jnp.float32), (b, size))
         return float(self._model_nll(self.params.model, self.params.stats, batch, weights,

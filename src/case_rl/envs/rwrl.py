@@ -27,7 +27,8 @@ import numpy as np
 
 
 def cartpole_slider_pos(physics, c: float) -> bool:
-    return bool(abs(np.asarray(physics.named.data.qpos["slider"]).item()) < c * 2.0)  # swingup track 2 m
+    # swingup: c x [-2, 2] m
+    return bool(abs(np.asarray(physics.named.data.qpos["slider"]).item()) < c * 2.0)
 
 
 def cartpole_balance_velocity(physics, c: float) -> bool:

@@ -23,7 +23,8 @@ METRIC_COLUMNS = [
     "episode", "env_steps", "episode_return", "episode_cost", "episode_length",
     "violation_rate", "filter_rate", "lagrange_multiplier", "wall_time",
     "time_acting", "time_model", "time_critics", "time_actor",
-    "filter_latency_ms", "model_nll", "model_nll_heldout", "value_loss", "safety_loss", "cost_return",
+    "filter_latency_ms", "model_nll", "model_nll_heldout", "value_loss", "safety_loss",
+    "cost_return",
 ]
 
 
