@@ -73,3 +73,18 @@ def test_foreign_directory_and_existing_run(tmp_path):
         Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train(resume=True)
     with pytest.raises(FileExistsError, match="--resume"):
         Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train()
+
+
+def test_metrics_lost_after_a_checkpoint_are_restored_on_resume(tmp_path):
+    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=150"])
+    Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train()
+    full = _rows(tmp_path)
+    assert len(full) >= 2
+    # a crash that damaged metrics.csv: only the header survived
+    (tmp_path / "metrics.csv").write_text((tmp_path / "metrics.csv").read_text().splitlines()[0])
+    longer = cfg.with_overrides(["train.total_steps=300"])
+    Trainer(longer, tmp_path, show_progress=False, tensorboard=False).train(resume=True)
+    resumed = _rows(tmp_path)
+    assert resumed[: len(full)] == full  # every row from the checkpoint is back
+    assert [int(r["episode"]) for r in resumed] == list(range(1, len(resumed) + 1))
+    assert len(resumed) > len(full)

@@ -2,8 +2,8 @@
 
 A checkpoint is a directory ``checkpoint/`` with ``agent.eqx`` (all parameters and
 optimiser states), ``buffer.npz`` (the replay buffer with its bootstrap weights),
-``state.json`` (episode, env steps, wall time, PRNG states) and ``manifest.json``
-(SHA-256 of each file). It is written to ``checkpoint.tmp/`` and swapped in with
+``state.json`` (episode, env steps, wall time, PRNG states), ``metrics.csv`` (the rows
+written so far) and ``manifest.json`` (SHA-256 of each file). It is written to ``checkpoint.tmp/`` and swapped in with
 renames, so a killed write leaves the previous good checkpoint loadable.
 """
 
@@ -49,7 +49,11 @@ def save(trainer) -> Path:
         "buffer_rng": trainer.buffer.rng.bit_generator.state,
     }
     (tmp / "state.json").write_text(json.dumps(state))
-    manifest = {name: _sha256(tmp / name) for name in ("agent.eqx", "buffer.npz", "state.json")}
+    names = ["agent.eqx", "buffer.npz", "state.json"]
+    if (out / "metrics.csv").exists():  # the metrics written so far travel with the state
+        shutil.copyfile(out / "metrics.csv", tmp / "metrics.csv")
+        names.append("metrics.csv")
+    manifest = {name: _sha256(tmp / name) for name in names}
     (tmp / "manifest.json").write_text(json.dumps(manifest))
     for f in tmp.iterdir():
         with f.open("rb") as fh:
@@ -119,6 +123,12 @@ def maybe_resume(trainer) -> bool:
         trainer.buffer.load_state_dict({k: data[k] for k in data.files})
     trainer.buffer.rng.bit_generator.state = state["buffer_rng"]
     trainer.episode, trainer.env_steps = state["episode"], state["env_steps"]
+    if (ckpt / "metrics.csv").exists():
+        # the checkpoint's copy is authoritative: rows written after it are dropped, rows a
+        # damaged metrics.csv lost are restored
+        tmp = trainer.out_dir / "metrics.csv.tmp"
+        shutil.copyfile(ckpt / "metrics.csv", tmp)
+        os.replace(tmp, trainer.out_dir / "metrics.csv")
     trainer.wall_time = state["wall_time"]
     return True
 
