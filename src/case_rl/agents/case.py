@@ -16,14 +16,15 @@ import numpy as np
 import optax
 
 from case_rl.agents.actor import actor_loss, lagrange_update
-from case_rl.agents.critics import critic_loss, critic_targets, init_critic_ensemble
+from case_rl.agents.critics import (
+    critic_inputs, critic_loss, critic_targets, init_critic_ensemble)
 from case_rl.agents.imagination import imagine_ensemble, random_action_branches
 from case_rl.agents.policy import init_policy, policy_mean_action, policy_sample
 from case_rl.agents.safety_filter import FilterFns, FilterResult, safety_filter
 from case_rl.config import CASEConfig
 from case_rl.models.dynamics import (
     fit_stats, identity_stats, init_model, make_model_optimizer, model_nll, model_train,
-    normalise_obs, predict_member)
+    predict_member)
 from case_rl.models.networks import apply_mlp, polyak_update
 from case_rl.training.replay import ReplayBuffer
 
@@ -54,7 +55,7 @@ def filter_fns(params: CASEParams, cfg: CASEConfig) -> FilterFns:
     return FilterFns(
         dynamics=lambda net_i, s, a: predict_member(net_i, params.stats, s, a, cfg.model).next_mean,
         safety_value=lambda critic_i, s: apply_mlp(
-            critic_i, normalise_obs(params.stats, s) if cfg.critic.normalize_inputs else s)[..., 0],
+            critic_i, critic_inputs(s, params.stats, cfg.critic))[..., 0],
         policy=lambda s: policy_mean_action(params.policy, s, cfg.actor, params.stats))
 
 

@@ -21,11 +21,15 @@ def init_critic_ensemble(key, members: int, obs_dim: int, cfg: CriticConfig):
                          cfg.activation)
 
 
+def critic_inputs(states, stats, cfg: CriticConfig):
+    """States as the critics see them: standardised with the model's statistics when
+    ``cfg.normalize_inputs``, raw otherwise."""
+    return normalise_obs(stats, states) if cfg.normalize_inputs else states
+
+
 def ensemble_values(ens, states, stats, cfg: CriticConfig):
-    """Member i evaluates ``states[i]`` ([B, ..., obs] -> [B, ...]); inputs standardised
-    with the model's statistics when ``cfg.normalize_inputs``."""
-    return apply_ensemble(ens, normalise_obs(stats, states) if cfg.normalize_inputs
-                          else states)[..., 0]
+    """Member i evaluates ``states[i]`` ([B, ..., obs] -> [B, ...])."""
+    return apply_ensemble(ens, critic_inputs(states, stats, cfg))[..., 0]
 
 
 def member_returns(traj: Trajectory, values, safety_values, cfg: CriticConfig):
