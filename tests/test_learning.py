@@ -6,6 +6,9 @@ Thresholds come from runs on this machine with a margin (docs/results.md, the fi
 1 600 steps of the default runs): episode-1 return 13.9, mean return of episodes 3.. is
 76.7 with the filter and 62.9 without; violations / steps 216 / 1 600 (13.5 %) with the
 filter and 485 / 1 612 (30.1 %) without.
+
+This is one seed and not a general claim: on seed 1 the filter doubles the violations over
+the same budget (docs/results.md); issue 2 stays open on that.
 """
 
 import csv
