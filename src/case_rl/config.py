@@ -145,9 +145,9 @@ class TrainConfig:
 
     task: str = "quad2d-stab"
     seed: int = 0
-    total_steps: int = 7500  # 30 quad2d episodes, about 15 min on 2 CPU cores
+    total_steps: int = 6000  # about 25 quad2d episodes, about 15 min on 2 CPU cores
     warmup_episodes: int = 1  # episodes collected before the first update
-    updates_per_episode: int = 50  # critic + actor updates after each episode
+    updates_per_episode: int = 100  # critic + actor updates after each episode
     buffer_capacity: int = 1_000_000
     checkpoint_every: int = 5  # episodes
 
