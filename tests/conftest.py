@@ -27,3 +27,9 @@ def tiny_runs(tmp_path_factory):
         "case-s1": tiny_run(root / "case-s1", seed=1),
         "nofilter-s0": tiny_run(root / "nofilter-s0", seed=0, extra=["filter.enabled=false"]),
     }
+
+
+def pytest_collection_modifyitems(items):
+    """The learning runs take longest: collect them first, so that with two xdist workers
+    (pyproject.toml) the rest of the suite runs beside them rather than before them."""
+    items.sort(key=lambda item: "test_learning.py" not in item.nodeid)
