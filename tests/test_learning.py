@@ -11,8 +11,9 @@ the last 3 episodes 171.4 with the filter and 122.0 without; violations / steps
 
 Why seed 1 and 1 000 steps: two default-config runs cost about 45 s per episode here, so
 the suite affords about 7 episodes each. Seed 0 shows the same effect at 1 600 steps
-(6.8 % vs 19.0 %, docs/results.md) but its two runs stay within 1 violation of each other
-until step ~950 and separate only after 1 300 steps, which would double the test's time.
+(6.8 % vs 19.0 %, docs/results.md) but only late: up to ~1 100 steps the filtered run is
+behind (126 / 1 090 vs 97 / 1 073; its episode 5 has 43 violations) and it is ahead from
+~1 300 steps on, so a seed-0 test would need twice the time.
 """
 
 import csv
