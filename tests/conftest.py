@@ -1,8 +1,20 @@
 """Shared test fixtures: tiny networks so that real training runs take seconds."""
 
-import pytest
+import os
+from pathlib import Path
 
-from case_rl.config import CASEConfig
+# Before JAX is imported (here, in the xdist workers and in the `case-rl` subprocesses the
+# tests start, which inherit the environment): a persistent compilation cache. Most tests
+# compile the same tiny-network programs, and a tiny 60-step run that takes ~21 s cold
+# (nearly all of it compilation) takes ~6 s with the cache warm. Stale entries are safe:
+# JAX keys them by program, version and backend.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
+                      str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+
+import pytest  # noqa: E402
+
+from case_rl.config import CASEConfig  # noqa: E402
 from case_rl.training.trainer import Trainer
 
 TINY = ["model.ensemble_size=2", "model.hidden_units=16", "model.hidden_layers=2",
