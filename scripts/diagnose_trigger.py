@@ -11,7 +11,7 @@ run's newest parameters and, at every step, records what eq. (4) is built from:
   on a state with cost 1 is the critic calling a violating state safe;
 - ``worst_value``, ``triggered``: the trigger rollout's aggregated maximum and eq. (4);
 - ``p_cost``: the model's mean predicted P(I(s_{t+1}) = 1) for the applied action;
-- ``violated``: which state dimensions are outside the box at s_t.
+- ``violated``: which state dimensions are outside the box at s_t, and s_t itself.
 
 Prints where the misses come from: the critic on violating states, the look-ahead before
 an entry into a violation, or the model's cost head.
@@ -77,7 +77,8 @@ def run(run_dir: Path, episodes: int, seed: int):
             rows.append(dict(episode=k, step=t, cost=cost, next_cost=info["cost"],
                              v_max=v_max, v_mean=v_mean, worst_value=float(res.worst_value),
                              triggered=int(bool(res.triggered)), p_cost=p_cost,
-                             violated=violated))
+                             violated=violated,
+                             **{n: float(v) for n, v in zip(NAMES, state)}))
             cost, t = info["cost"], t + 1
     return rows, agent.eps_safe
 
@@ -95,6 +96,8 @@ def report(rows, eps):
               f"{sum(r['triggered'] for r in unsafe)}/{len(unsafe)}")
         print("violated dimensions:", dict(Counter(r["violated"] for r in unsafe)))
         print("  of them called safe:", dict(Counter(r["violated"] for r in blind)))
+        signs = Counter(("theta+" if r["theta"] > 0 else "theta-") for r in unsafe)
+        print("  pitch side of the violating states:", dict(signs))
     for back in (1, 3, 5):
         hit = sum(any(rows[j]["triggered"] for j in range(max(i - back + 1, 0), i + 1)
                       if rows[j]["episode"] == rows[i]["episode"]) for i in entries)
