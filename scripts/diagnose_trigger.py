@@ -83,6 +83,19 @@ def run(run_dir: Path, episodes: int, seed: int):
     return rows, agent.eps_safe
 
 
+def mirror_probe(run_dir: Path):
+    """The cost head and safety critic at hand-picked violating states and their mirror
+    images (quad2d is symmetric under x, x_dot, theta, theta_dot -> their negatives)."""
+    agent, _ = load_agent(run_dir)
+    probe = _probes(agent)
+    for th, xd in ((0.25, 0.0), (0.25, 1.2), (0.5, 1.2)):
+        for sign in (1.0, -1.0):
+            s = np.array([0.0, sign * xd, 1.0, 0.0, sign * th, 0.0])
+            v_max, _, p_cost = probe(s, np.zeros(2))
+            print(f"  theta {sign * th:+.2f}, x_dot {sign * xd:+.1f} (hover height, zero "
+                  f"action): P(cost') {p_cost:.3f}, V_safe max {v_max:+.2f}")
+
+
 def report(rows, eps):
     unsafe = [r for r in rows if r["cost"] == 1]
     entries = [i for i, r in enumerate(rows) if r["cost"] == 0 and r["next_cost"] == 1]
@@ -124,6 +137,8 @@ def main():
         w.writeheader()
         w.writerows(rows)
     report(rows, eps)
+    print("violating states and their mirror images:")
+    mirror_probe(args.run_dir)
     print(f"per-step CSV: {out}")
 
 
