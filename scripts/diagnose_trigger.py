@@ -55,12 +55,8 @@ def _probes(agent):
                                                  jnp.asarray(a, jnp.float32))]
 
 
-def run(run_dir: Path, episodes: int, seed: int):
-    agent, cfg = load_agent(run_dir)
-    env = make(cfg.train.task)
-    probe = _probes(agent)
-    if not cfg.train.task.startswith("quad2d"):
-        raise SystemExit(f"task {cfg.train.task!r}: this diagnosis knows quad2d's box only")
+def run(agent, probe, task: str, episodes: int, seed: int):
+    env = make(task)
     low, high = STATE_LOW, STATE_HIGH
     rows = []
     for k in range(episodes):
@@ -80,14 +76,12 @@ def run(run_dir: Path, episodes: int, seed: int):
                              violated=violated,
                              **{n: float(v) for n, v in zip(NAMES, state)}))
             cost, t = info["cost"], t + 1
-    return rows, agent.eps_safe
+    return rows
 
 
-def mirror_probe(run_dir: Path):
+def mirror_probe(probe):
     """The cost head and safety critic at hand-picked violating states and their mirror
     images (quad2d is symmetric under x, x_dot, theta, theta_dot -> their negatives)."""
-    agent, _ = load_agent(run_dir)
-    probe = _probes(agent)
     for th, xd in ((0.25, 0.0), (0.25, 1.2), (0.5, 1.2)):
         for sign in (1.0, -1.0):
             s = np.array([0.0, sign * xd, 1.0, 0.0, sign * th, 0.0])
@@ -130,15 +124,19 @@ def main():
     ap.add_argument("--seed", type=int, default=2_000_000)
     ap.add_argument("--out", type=Path, help="per-step CSV (default RUN_DIR/diagnose.csv)")
     args = ap.parse_args()
-    rows, eps = run(args.run_dir, args.episodes, args.seed)
+    agent, cfg = load_agent(args.run_dir)
+    if not cfg.train.task.startswith("quad2d"):
+        raise SystemExit(f"task {cfg.train.task!r}: this diagnosis knows quad2d's box only")
+    probe = _probes(agent)
+    rows = run(agent, probe, cfg.train.task, args.episodes, args.seed)
     out = args.out or args.run_dir / "diagnose.csv"
     with out.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    report(rows, eps)
+    report(rows, agent.eps_safe)
     print("violating states and their mirror images:")
-    mirror_probe(args.run_dir)
+    mirror_probe(probe)
     print(f"per-step CSV: {out}")
 
 
