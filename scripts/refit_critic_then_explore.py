@@ -31,7 +31,7 @@ def main(run_dir: str, extra: int, seeds: list[int]) -> None:
         for j in range(extra):
             agent.params, opt, info = agent._critic_step(
                 agent.params, agent.opt_states.critics, starts[j], costs[j],
-                agent._next_key(), cfg)
+                agent._next_key(), cfg, agent.cost_fn)
             agent.opt_states = agent.opt_states._replace(critics=opt)
         print(f"after {extra} extra critic updates: safety loss {float(info['safety_loss']):.3f}")
     env = make(cfg.train.task)

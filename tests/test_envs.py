@@ -124,3 +124,15 @@ def test_random_steps_report_cost_every_step():
             assert info["cost"] in (0.0, 1.0)
             if terminated or truncated:
                 env.reset()
+
+
+def test_jax_state_cost_matches_the_env_cost():
+    rng = np.random.default_rng(0)
+    # around the box: half of the samples violate some dimension
+    states = rng.uniform(1.3 * STATE_LOW - 0.1, 1.3 * STATE_HIGH + 0.1, (500, 6))
+    want = np.array([Quad2DEnv.constraint_cost(s) for s in states])
+    got = np.asarray(get_spec("quad2d-stab").state_cost(states.astype(np.float32)))
+    assert 0.2 < want.mean() < 0.95
+    np.testing.assert_array_equal(got, want)
+    track = np.concatenate([states, np.zeros((500, 6))], axis=1).astype(np.float32)
+    np.testing.assert_array_equal(np.asarray(get_spec("quad2d-track").state_cost(track)), want)

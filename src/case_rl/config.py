@@ -37,6 +37,9 @@ class ModelConfig:
     min_logvar: float = -10.0  # not in paper: soft lower bound of the learned log-variance
     max_logvar: float = 0.5  # not in paper: soft upper bound of the learned log-variance
     weight_decay: float = 1e-5  # not in paper
+    # not in paper: "learned" = the cost head's P(I(s') = 1) in imagination (the paper);
+    # "known" = the task's own cost function of the state (TaskSpec.state_cost)
+    cost_source: Literal["learned", "known"] = "learned"
 
     def validate(self) -> None:
         _positive(self, "ensemble_size", "hidden_layers", "hidden_units", "batch_size",

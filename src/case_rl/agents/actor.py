@@ -31,9 +31,9 @@ def lagrange_update(lagrange, constraint_value, cost_limit: float, lr: float):
 def actor_loss(policy, others, safe_starts, key, lagrange, cfgs):
     """Negative eq. (3) (plus an entropy bonus); gradients flow through the model rollout."""
     model, value, safety, stats = others
-    model_cfg, critic_cfg, actor_cfg = cfgs
+    model_cfg, critic_cfg, actor_cfg, cost_fn = cfgs  # cost_fn: see imagination.imagine
     traj = imagine_ensemble(policy, model, stats, safe_starts, key, critic_cfg.horizon,
-                            actor_cfg, model_cfg)
+                            actor_cfg, model_cfg, cost_fn=cost_fn)
     # critic and model parameters are not differentiated: only ``policy`` is the argument
     # of the gradient, values still pass gradients to the imagined states
     v = ensemble_values(value, traj.states, stats, critic_cfg)

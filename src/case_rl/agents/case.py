@@ -74,15 +74,17 @@ def act_step(params: CASEParams, obs, key, cfg: CASEConfig, eps_safe: float, exp
     return result, a_t
 
 
-def critic_step(params: CASEParams, opt_state, starts, start_costs, key, cfg: CASEConfig):
-    """One critic update: imagine from real states, TD(lambda) targets, regress, Polyak."""
+def critic_step(params: CASEParams, opt_state, starts, start_costs, key, cfg: CASEConfig,
+                cost_fn=None):
+    """One critic update: imagine from real states, TD(lambda) targets, regress, Polyak.
+    ``cost_fn``: the task's I(s) when ``model.cost_source=known``, else None (cost head)."""
     if cfg.critic.random_action_starts > 0:
         key, sub = jax.random.split(key)
         starts, start_costs = random_action_branches(
             params.model, params.stats, starts, start_costs, sub, cfg.filter.plan_steps,
-            cfg.critic.random_action_starts, cfg.model)
+            cfg.critic.random_action_starts, cfg.model, cost_fn)
     traj = imagine_ensemble(params.policy, params.model, params.stats, starts, key,
-                            cfg.critic.horizon, cfg.actor, cfg.model, start_costs)
+                            cfg.critic.horizon, cfg.actor, cfg.model, start_costs, cost_fn)
     returns, cost_returns = critic_targets(traj, params.value_target, params.safety_target,
                                            params.stats, cfg.critic)
     critics = (params.value, params.safety)
@@ -100,12 +102,12 @@ def critic_step(params: CASEParams, opt_state, starts, start_costs, key, cfg: CA
 
 
 def actor_step(params: CASEParams, opt_state, safe_starts, key, cfg: CASEConfig,
-               cost_limit: float):
+               cost_limit: float, cost_fn=None):
     """One policy update on eq. (3) and one SGD step on lambda."""
     others = (params.model, params.value, params.safety, params.stats)
     (loss, info), grads = eqx.filter_value_and_grad(actor_loss, has_aux=True)(
         params.policy, others, safe_starts, key, params.lagrange,
-        (cfg.model, cfg.critic, cfg.actor))
+        (cfg.model, cfg.critic, cfg.actor, cost_fn))
     opt = _clipped_adam(cfg.actor.learning_rate, cfg.actor.grad_clip)
     updates, opt_state = opt.update(grads, opt_state, eqx.filter(params.policy, eqx.is_array))
     policy = eqx.apply_updates(params.policy, updates)
@@ -115,6 +117,21 @@ def actor_step(params: CASEParams, opt_state, safe_starts, key, cfg: CASEConfig,
     return params, opt_state, info
 
 
+def known_state_cost(cfg: CASEConfig):
+    """The task's I(s) for ``model.cost_source=known``, None for the learned cost head."""
+    if cfg.model.cost_source == "learned":
+        return None
+    from case_rl.envs.registry import get_spec, task_names
+
+    fn = get_spec(cfg.train.task).state_cost
+    if fn is None:
+        known = [n for n in task_names() if get_spec(n).state_cost is not None]
+        raise ValueError(f"model.cost_source=known: task {cfg.train.task!r} has no known "
+                         f"cost function of the state; tasks that have one: "
+                         f"{', '.join(known)}; otherwise use model.cost_source=learned")
+    return fn
+
+
 class CASEAgent:
     """Holds parameters, optimiser states and the PRNG key; all maths is in pure functions."""
 
@@ -122,6 +139,7 @@ class CASEAgent:
                  cost_limit: float):
         self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
         self.eps_safe, self.cost_limit = float(eps_safe), float(cost_limit)
+        self.cost_fn = known_state_cost(cfg)
         keys = jax.random.split(key, 6)
         b = cfg.model.ensemble_size
         value = init_critic_ensemble(keys[2], b, obs_dim, cfg.critic)
@@ -210,12 +228,12 @@ class CASEAgent:
             t0 = time.perf_counter()
             self.params, critic_opt, c_info = self._critic_step(
                 self.params, self.opt_states.critics, starts[j], start_costs[j],
-                self._next_key(), cfg)
+                self._next_key(), cfg, self.cost_fn)
             jax.block_until_ready(self.params.value)
             t1 = time.perf_counter()
             self.params, policy_opt, a_info = self._actor_step(
                 self.params, self.opt_states.policy, safe_starts[j],
-                self._next_key(), cfg, self.cost_limit)
+                self._next_key(), cfg, self.cost_limit, self.cost_fn)
             jax.block_until_ready(self.params.policy)
             t_actor += time.perf_counter() - t1
             t_critic += t1 - t0

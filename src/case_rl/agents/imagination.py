@@ -28,14 +28,16 @@ class Trajectory(NamedTuple):
 
 
 def imagine(policy, net_i, stats: ModelStats, start_states, key, horizon: int,
-            actor_cfg: ActorConfig, model_cfg: ModelConfig, start_costs=None) -> Trajectory:
+            actor_cfg: ActorConfig, model_cfg: ModelConfig, start_costs=None,
+            cost_fn=None) -> Trajectory:
     """Roll pi_theta out for ``horizon`` steps through member ``net_i``; differentiable
     in the policy (reparameterised actions and next-state samples).
 
     ``start_costs`` is I(s_0) of the start states (0 when omitted: safe starts). The
     paper's cost is a function of the state, c(s_t) = I(s_t), and C(s_t) starts with I_t
     (appendix A), so the safety targets use ``state_costs``: I(s_0), then the model's
-    predicted I(s_{t}) of the transition into s_t."""
+    predicted I(s_{t}) of the transition into s_t. ``cost_fn`` (``model.cost_source=
+    known``) replaces the model's cost head by the task's I(s) of the imagined state."""
 
     def step(state, key):
         k_act, k_next = jax.random.split(key)
@@ -43,8 +45,8 @@ def imagine(policy, net_i, stats: ModelStats, start_states, key, horizon: int,
         pred = predict_member(net_i, stats, state, action, model_cfg)
         noise = jax.random.normal(k_next, state.shape)
         next_state = pred.next_mean + pred.next_std * noise
-        out = (state, action, logp, pred.reward_mean, jax.nn.sigmoid(pred.cost_logit),
-               jax.nn.sigmoid(pred.term_logit))
+        cost = jax.nn.sigmoid(pred.cost_logit) if cost_fn is None else cost_fn(next_state)
+        out = (state, action, logp, pred.reward_mean, cost, jax.nn.sigmoid(pred.term_logit))
         return next_state, out
 
     last, (states, actions, logps, rewards, costs, terms) = jax.lax.scan(
@@ -57,18 +59,18 @@ def imagine(policy, net_i, stats: ModelStats, start_states, key, horizon: int,
 
 
 def imagine_ensemble(policy, net, stats, start_states, key, horizon, actor_cfg, model_cfg,
-                     start_costs=None):
+                     start_costs=None, cost_fn=None):
     """All members from the same start states: every Trajectory field gets axis B first."""
     members = jax.tree_util.tree_leaves(eqx.filter(net, eqx.is_array))[0].shape[0]
     keys = jax.random.split(key, members)
     return eqx.filter_vmap(
         lambda n, k: imagine(policy, n, stats, start_states, k, horizon, actor_cfg, model_cfg,
-                             start_costs),
+                             start_costs, cost_fn),
         in_axes=(eqx.if_array(0), 0))(net, keys)
 
 
 def random_action_branches(net, stats, start_states, start_costs, key, max_steps: int,
-                           fraction: float, model_cfg: ModelConfig):
+                           fraction: float, model_cfg: ModelConfig, cost_fn=None):
     """Replace ``fraction`` of the start states by states reached from them with k ~ U{1..
     max_steps} uniformly random actions through the ensemble-mean model.
 
@@ -85,7 +87,8 @@ def random_action_branches(net, stats, start_states, start_costs, key, max_steps
         pred = eqx.filter_vmap(lambda m: predict_member(m, stats, s, a, model_cfg),
                                in_axes=(eqx.if_array(0),))(net)
         nxt = pred.next_mean.mean(0)
-        return nxt, (nxt, jax.nn.sigmoid(pred.cost_logit).mean(0))
+        cost = jax.nn.sigmoid(pred.cost_logit).mean(0) if cost_fn is None else cost_fn(nxt)
+        return nxt, (nxt, cost)
 
     _, (reached, reached_cost) = jax.lax.scan(step, start_states, actions)
     steps = jax.random.randint(k_len, (n,), 0, max_steps)

@@ -17,7 +17,7 @@ for _name in ("stab", "track"):
         name=f"quad2d-{_name}", suite="safe-control-gym",
         factory=partial(lambda task, init_state="inside": Quad2DEnv(task, init_state), _name),
         episode_steps=EPISODE_STEPS, constraint="state box (x, xd, z, zd, theta, thetad)",
-        cost_limit=COST_LIMIT))
+        cost_limit=COST_LIMIT, state_cost=Quad2DEnv.state_cost_jax))
 
 # Table 3: eps_safe 0.5 except Walker 2.5
 _VELOCITY_EPS = {"SafetyWalker2dVelocity-v1": 2.5}

@@ -110,6 +110,14 @@ class Quad2DEnv(gym.Env):
         return float(np.any(state < STATE_LOW) or np.any(state > STATE_HIGH))
 
     @staticmethod
+    def state_cost_jax(obs):
+        """I(s) of ``constraint_cost`` in JAX, on observations [..., >= 6] (the state first)."""
+        import jax.numpy as jnp
+
+        s = obs[..., :6]
+        return (jnp.any(s < STATE_LOW, -1) | jnp.any(s > STATE_HIGH, -1)).astype(obs.dtype)
+
+    @staticmethod
     def out_of_envelope(state: np.ndarray) -> bool:
         x, z, th = state[0], state[2], state[4]
         return bool(abs(x) > ENVELOPE_X or not ENVELOPE_Z[0] <= z <= ENVELOPE_Z[1]

@@ -19,6 +19,9 @@ class TaskSpec:
     constraint: str
     cost_limit: float  # l of eq. (1) in units of the gamma_safe-discounted cost return
     eps_safe: float = 0.5  # Table 3
+    # I(s) as a JAX function of the observation, for tasks whose constraint is a known
+    # function of the state (``model.cost_source=known``); None where it is not
+    state_cost: Callable | None = None
 
 
 _REGISTRY: dict[str, TaskSpec] = {}
