@@ -57,7 +57,6 @@ def _probes(agent):
 
 def run(agent, probe, task: str, episodes: int, seed: int):
     env = make(task)
-    low, high = STATE_LOW, STATE_HIGH
     rows = []
     for k in range(episodes):
         obs, info = env.reset(seed=seed + k)
@@ -66,7 +65,7 @@ def run(agent, probe, task: str, episodes: int, seed: int):
             applied, _, res = agent.act(obs, explore=True)
             v_max, v_mean, p_cost = probe(obs, applied)
             state = env.unwrapped.state.copy()
-            violated = "+".join(n for n, s, lo, hi in zip(NAMES, state, low, high)
+            violated = "+".join(n for n, s, lo, hi in zip(NAMES, state, STATE_LOW, STATE_HIGH)
                                 if s < lo or s > hi)
             obs, _, terminated, truncated, info = env.step(applied)
             done = terminated or truncated

@@ -128,7 +128,7 @@ def test_random_steps_report_cost_every_step():
 
 def test_jax_state_cost_matches_the_env_cost():
     rng = np.random.default_rng(0)
-    # around the box: half of the samples violate some dimension
+    # around the box: a good share of the samples violate some dimension, the rest not
     states = rng.uniform(1.3 * STATE_LOW - 0.1, 1.3 * STATE_HIGH + 0.1, (500, 6))
     want = np.array([Quad2DEnv.constraint_cost(s) for s in states])
     got = np.asarray(get_spec("quad2d-stab").state_cost(states.astype(np.float32)))

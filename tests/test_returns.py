@@ -79,7 +79,8 @@ def test_safety_target_starts_with_the_state_own_cost():
     np.testing.assert_allclose(cost_returns[0, :, 0], [c0, c1], rtol=1e-6)
 
 
-def test_imagined_state_costs_are_start_cost_then_predicted_costs():
+def _one_member_rollout(starts, start_costs=None, cost_fn=None):
+    """``imagine`` through one member of a small random model (obs 3, act 1), fixed keys."""
     import jax
 
     from case_rl.agents.imagination import imagine
@@ -91,36 +92,26 @@ def test_imagined_state_costs_are_start_cost_then_predicted_costs():
     mcfg, acfg = ModelConfig(ensemble_size=2, hidden_units=16, hidden_layers=2), ActorConfig()
     net = member(init_model(jax.random.PRNGKey(0), 3, 1, mcfg), 0)
     policy = init_policy(jax.random.PRNGKey(1), 3, 1, acfg)
+    return imagine(policy, net, identity_stats(3, 1), starts, jax.random.PRNGKey(2), 5, acfg,
+                   mcfg, start_costs, cost_fn)
+
+
+def test_imagined_state_costs_are_start_cost_then_predicted_costs():
     starts = jnp.zeros((4, 3))
     start_costs = jnp.array([0.0, 1.0, 0.0, 1.0])
-    traj = imagine(policy, net, identity_stats(3, 1), starts, jax.random.PRNGKey(2), 5,
-                   acfg, mcfg, start_costs)
+    traj = _one_member_rollout(starts, start_costs)
     np.testing.assert_array_equal(traj.state_costs[0], start_costs)
     np.testing.assert_array_equal(traj.state_costs[1:], traj.costs[:-1])
-    safe = imagine(policy, net, identity_stats(3, 1), starts, jax.random.PRNGKey(2), 5, acfg,
-                   mcfg)
+    safe = _one_member_rollout(starts)
     np.testing.assert_array_equal(safe.state_costs[0], 0.0)  # safe starts by default
 
 
 def test_known_cost_source_uses_the_task_cost_of_each_imagined_state():
-    import jax
-
-    from case_rl.agents.imagination import imagine
-    from case_rl.agents.policy import init_policy
-    from case_rl.config import ActorConfig, ModelConfig
-    from case_rl.models.dynamics import identity_stats, init_model
-    from case_rl.models.networks import member
-
-    mcfg, acfg = ModelConfig(ensemble_size=2, hidden_units=16, hidden_layers=2), ActorConfig()
-    net = member(init_model(jax.random.PRNGKey(0), 3, 1, mcfg), 0)
-    policy = init_policy(jax.random.PRNGKey(1), 3, 1, acfg)
     starts = jnp.linspace(-1.0, 1.0, 12).reshape(4, 3)
     cost_fn = lambda s: (s[..., 0] > 0.0).astype(s.dtype)  # noqa: E731
-    traj = imagine(policy, net, identity_stats(3, 1), starts, jax.random.PRNGKey(2), 5,
-                   acfg, mcfg, jnp.zeros(4), cost_fn)
+    traj = _one_member_rollout(starts, jnp.zeros(4), cost_fn)
     np.testing.assert_array_equal(traj.costs, cost_fn(traj.states[1:]))  # I(s_{t+1})
     np.testing.assert_array_equal(traj.state_costs[1:], cost_fn(traj.states[1:-1]))
-    learned = imagine(policy, net, identity_stats(3, 1), starts, jax.random.PRNGKey(2), 5,
-                      acfg, mcfg, jnp.zeros(4))
+    learned = _one_member_rollout(starts, jnp.zeros(4))
     np.testing.assert_array_equal(learned.states, traj.states)  # same rollout, other costs
     assert not np.array_equal(learned.costs, traj.costs)
