@@ -5,7 +5,7 @@
 Columns per episode: env steps, return, violations / length and the filter trigger rate of
 the first run; return and violations / length of the second. A footer gives each run's
 totals, those over the first ``--first-steps`` steps, the mean trigger rate after the
-filter's warm-up and the median time split (acting / model / critics / actor).
+filter's warm-up and the median time split (acting / model / critic+actor updates).
 """
 
 from __future__ import annotations
@@ -26,8 +26,12 @@ def _summary(rows: list[dict], first_steps: int, warmup: int) -> dict:
     steps = rows[-1]["env_steps"]
     viol = sum(r["episode_cost"] for r in rows)
     prefix = [r for r in rows if r["env_steps"] - r["episode_length"] < first_steps]
+    # runs before the fused update phase logged critics and actor apart
+    for r in rows:
+        if "time_updates" not in r:
+            r["time_updates"] = r.get("time_critics", 0.0) + r.get("time_actor", 0.0)
     split = [statistics.median(r[k] for r in rows)
-             for k in ("time_acting", "time_model", "time_critics", "time_actor")]
+             for k in ("time_acting", "time_model", "time_updates")]
     after = [r["filter_rate"] for r in rows[warmup:]] or [0.0]
     return {
         "episodes": len(rows), "steps": int(steps), "violations": int(viol),
@@ -67,7 +71,7 @@ def main() -> None:
               f"violations ({100 * s['violations'] / s['steps']:.1f} %); first "
               f"{args.first_steps} steps {v}/{n} ({100 * v / n:.1f} %); return, mean of last 5 "
               f"episodes {s['last5']:.1f}; trigger rate after warm-up {100 * s['trigger']:.1f} %; "
-              "median s per episode acting / model / critics / actor "
+              "median s per episode acting / model / critic+actor updates "
               + " / ".join(f"{t:.1f}" for t in s["split"]) + f"; wall {s['wall']:.0f} s")
 
 

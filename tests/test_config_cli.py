@@ -20,7 +20,14 @@ def test_defaults_are_table3():
     assert (cfg.critic.hidden_layers, cfg.critic.hidden_units) == (2, 256)
     assert (cfg.actor.learning_rate, cfg.actor.lagrange_lr, cfg.critic.polyak) == (5e-4, 3e-4, 0.995)
     assert (cfg.actor.hidden_layers, cfg.actor.hidden_units, cfg.actor.activation) == (2, 256, "relu")
-    assert (cfg.filter.horizon, cfg.filter.optimization_steps, cfg.filter.learning_rate) == (5, 50, 0.1)
+    assert cfg.filter.horizon == 5
+    # the eq. (5) optimiser is the one exception, picked by measurement (docs/performance.md);
+    # the paper's is the sweep preset case-paper-filter
+    assert (cfg.filter.optimizer, cfg.filter.optimization_steps, cfg.filter.learning_rate) == (
+        "adam", 10, 0.2)
+    from case_rl.experiments.sweep import ALGOS
+    paper = CASEConfig().with_overrides(ALGOS["case-paper-filter"]).filter
+    assert (paper.optimizer, paper.optimization_steps, paper.learning_rate) == ("sgd", 50, 0.1)
 
 
 def test_override_parses_and_types():

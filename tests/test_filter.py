@@ -11,7 +11,7 @@ import pytest
 
 from case_rl.agents.safety_filter import (
     FilterFns, aggregate_members, in_recovery_set, optimise_plan, rollout_safety_values,
-    safety_filter, safety_filter_objective)
+    safety_filter, safety_filter_objective, search_step_sizes, step_size_search)
 from case_rl.config import FilterConfig
 
 K = jnp.array([1.0, 0.5])  # member dynamics gains (stacked "models")
@@ -53,7 +53,7 @@ def test_trigger_on_hand_built_values_max_vs_mean():
         aggregate_members(values, "min")
 
 
-@pytest.mark.parametrize("optimizer", ["sgd", "adam"])
+@pytest.mark.parametrize("optimizer", ["sgd", "adam", "search"])
 def test_optimised_plan_beats_base_policy_and_stays_in_box(optimizer):
     cfg = FilterConfig(horizon=3, plan_steps=2, optimization_steps=50, learning_rate=0.1,
                        optimizer=optimizer)
@@ -84,3 +84,29 @@ def test_without_base_policy_tail_the_whole_horizon_is_planned():
     out = safety_filter(jnp.array([0.5]), S0, K, W, FNS, cfg, eps_safe=0.0)
     # all three actions planned: u = -1 everywhere, member0 1, 0, -1, -2 / member1 1,.5,0,-.5
     assert float(out.plan_objective) == pytest.approx(1 + 0.5 + 0 - 0.5)
+
+
+def test_step_size_search_picks_the_best_size_by_hand():
+    # f(p) = (p - 0.3)^2 from p = 1: gradient 1.4; sizes 0.125 * 2^(-2..5) include 0.5,
+    # which lands exactly on the minimum in one iteration: 1 - 0.5 * 1.4 = 0.3
+    cfg = FilterConfig(optimizer="search", optimization_steps=1, learning_rate=0.125)
+    np.testing.assert_allclose(search_step_sizes(cfg),
+                               [0.03125, 0.0625, 0.125, 0.25, 0.5, 1, 2, 4])
+    f = jax.value_and_grad(lambda p: jnp.sum((p - 0.3) ** 2))
+    plan, value = step_size_search(f, jnp.ones((1, 1)), cfg)
+    np.testing.assert_allclose(plan, [[0.3]], atol=1e-7)
+    assert float(value) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_step_size_search_never_rises_and_stays_at_a_box_corner():
+    # the gradient of f(p) = -p pushes out of the box: one iteration reaches the corner
+    # p = 1, after which no candidate improves and the plan stays there
+    cfg = FilterConfig(optimizer="search", optimization_steps=20, learning_rate=0.1)
+    f = jax.value_and_grad(lambda p: -jnp.sum(p))
+    plan, value = step_size_search(f, jnp.full((2, 1), -0.5), cfg)
+    np.testing.assert_allclose(plan, [[1.0], [1.0]])
+    assert float(value) == -2.0
+    # a start that is already optimal is returned unchanged with its own value
+    plan, value = step_size_search(f, jnp.ones((2, 1)), cfg)
+    np.testing.assert_allclose(plan, [[1.0], [1.0]])
+    assert float(value) == -2.0

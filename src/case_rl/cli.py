@@ -125,6 +125,31 @@ def cmd_sweep(args) -> int:
     return 1 if failed else 0
 
 
+def enable_compilation_cache() -> str | None:
+    """JAX's persistent compilation cache for the command line, so that a second run of
+    the same config starts warm (docs/performance.md: first episode cold vs warm).
+    ``JAX_COMPILATION_CACHE_DIR`` wins when set; ``CASE_RL_CACHE_DIR=`` (empty) turns it
+    off; the default is ``$XDG_CACHE_HOME/case-rl/jax`` (``~/.cache/case-rl/jax``)."""
+    import os
+
+    import jax
+
+    path = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if path is None:
+        path = os.environ.get("CASE_RL_CACHE_DIR")
+        if path is None:
+            base = os.environ.get("XDG_CACHE_HOME") or os.path.join(
+                os.path.expanduser("~"), ".cache")
+            path = os.path.join(base, "case-rl", "jax")
+    if not path:
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    # programs that compile in under 0.5 s are cheaper to recompile than to look up
+    if os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS") is None:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="case-rl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -149,6 +174,12 @@ def main(argv: list[str] | None = None) -> int:
     be.add_argument("--task", default="quad2d-stab")
     be.add_argument("--repeats", type=int, default=50)
     be.add_argument("--set", action="append", metavar="KEY=VALUE")
+    be.add_argument("--json", metavar="FILE", help="also write the tables as JSON")
+    be.add_argument("--episodes", type=int, default=3,
+                    help="episodes timed end to end after the filter's warm-up (0: skip)")
+    be.add_argument("--scaling", action="store_true",
+                    help="update time vs batch size, filter latency vs ensemble size, "
+                         "horizon and optimisation steps")
     be.set_defaults(func=cmd_bench)
 
     ev = sub.add_parser("eval", help="evaluation episodes of a saved agent, with telemetry")
@@ -188,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
 
     sw = sub.add_parser("sweep", help="methods x tasks x seeds on Ray (resumable)")
     sw.add_argument("--algos", nargs="+", default=["case"],
-                    help="case, case-nofilter, case-mean, case-notail, case-safety-termination")
+                    help="case, case-nofilter, case-mean, case-notail, case-safety-termination, "
+                         "case-paper-filter")
     sw.add_argument("--tasks", nargs="+", default=["quad2d-stab"])
     sw.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
     sw.add_argument("--steps", type=int, help="environment steps per run")
@@ -201,6 +233,7 @@ def main(argv: list[str] | None = None) -> int:
     sw.set_defaults(func=cmd_sweep)
 
     args = parser.parse_args(argv)
+    enable_compilation_cache()
     try:
         return args.func(args)
     except (ConfigError, CheckpointError, ImportError, KeyError, ValueError, FileNotFoundError,

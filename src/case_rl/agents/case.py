@@ -117,6 +117,40 @@ def actor_step(params: CASEParams, opt_state, safe_starts, key, cfg: CASEConfig,
     return params, opt_state, info
 
 
+def key_chain(key, n: int):
+    """``n`` subkeys drawn one after another as ``key, sub = split(key)`` would, and the
+    final key: an episode's update keys in one call, the same stream as drawing them one
+    by one."""
+    def draw(k, _):
+        k, sub = jax.random.split(k)
+        return k, sub
+
+    return jax.lax.scan(draw, key, None, length=n)
+
+
+def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs,
+                 safe_starts, keys, cfg: CASEConfig, cost_limit: float, cost_fn=None):
+    """All of an episode's ``critic_step``/``actor_step`` pairs in one ``lax.scan``: one
+    dispatch instead of two per pair, no host round trip between them. ``starts``,
+    ``start_costs``, ``safe_starts`` and ``keys`` ([U, 2, ...]: critic, actor) carry the
+    update index first. Returns the last pair's metrics, as the per-step loop did."""
+    arrays, static = eqx.partition(params, eqx.is_array)
+
+    def pair(carry, xs):
+        arrays, critic_opt, policy_opt = carry
+        s, s_cost, safe_s, k = xs
+        p = eqx.combine(arrays, static)
+        p, critic_opt, c_info = critic_step(p, critic_opt, s, s_cost, k[0], cfg, cost_fn)
+        p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[1], cfg, cost_limit,
+                                           cost_fn)
+        return (eqx.filter(p, eqx.is_array), critic_opt, policy_opt), {**c_info, **a_info}
+
+    (arrays, critic_opt, policy_opt), infos = jax.lax.scan(
+        pair, (arrays, critic_opt, policy_opt), (starts, start_costs, safe_starts, keys))
+    last = jax.tree_util.tree_map(lambda x: x[-1], infos)
+    return eqx.combine(arrays, static), critic_opt, policy_opt, last
+
+
 def known_state_cost(cfg: CASEConfig):
     """The task's I(s) for ``model.cost_source=known``, None for the learned cost head."""
     if cfg.model.cost_source == "learned":
@@ -159,11 +193,13 @@ class CASEAgent:
                 eqx.filter(p.policy, eqx.is_array)))
         self.key = keys[5]
         # configs are static (hashable frozen dataclasses): traced once, never again
-        self._act = eqx.filter_jit(act_step)
+        self._act_cache = self._act_static = self._act = None  # see _act_arrays
         self._model_train = eqx.filter_jit(model_train)
         self._model_nll = eqx.filter_jit(model_nll)
         self._critic_step = eqx.filter_jit(critic_step)
         self._actor_step = eqx.filter_jit(actor_step)
+        self._key_chain = jax.jit(key_chain, static_argnums=1)
+        self._update_pairs = eqx.filter_jit(update_pairs)
 
     def _next_key(self):
         self.key, sub = jax.random.split(self.key)
@@ -176,17 +212,37 @@ class CASEAgent:
             raise ValueError(f"observation shape {obs.shape} != ({self.obs_dim},)")
         if not np.all(np.isfinite(obs)):
             raise ValueError(f"observation has NaN/inf entries: {obs}")
-        result, a_t = self._act(self.params, jnp.asarray(obs), self._next_key(), self.cfg,
-                                self.eps_safe, explore, use_filter)
-        result = jax.device_get(result)
+        arrays = self._act_arrays()
+        result, a_t, self.key = self._act(arrays, obs, self.key, explore, use_filter)
+        result, a_t = jax.device_get((result, a_t))
         return (np.asarray(result.action, np.float64), np.asarray(a_t, np.float64), result)
+
+    def _act_arrays(self):
+        # the parameters' array leaves, split off once per parameter change, not per step:
+        # a decision is then one jitted call on arrays (no pytree walk, no key dispatch)
+        if self._act_cache is None or self._act_cache[0] is not self.params:
+            arrays, static = eqx.partition(self.params, eqx.is_array)
+            self._act_cache = (self.params, arrays)
+            if self._act_static is None:
+                self._act_static = static
+
+                def decide(arrays, obs, key, explore, use_filter):
+                    key, sub = jax.random.split(key)
+                    result, a_t = act_step(eqx.combine(arrays, self._act_static), obs, sub,
+                                           self.cfg, self.eps_safe, explore, use_filter)
+                    return result, a_t, key
+
+                self._act = jax.jit(decide, static_argnums=(3, 4))
+        return self._act_cache[1]
 
     def heldout_nll(self, transitions: dict) -> float:
         """Model NLL on transitions it has not been trained on (the episode just collected,
-        before the update), with the statistics it was trained with. Padded to a power of
-        two with zero weights so that few shapes are ever compiled."""
+        before the update), with the statistics it was trained with. Padded with zero
+        weights so that few shapes are ever compiled."""
         n = len(transitions["obs"])
-        size, b = 1 << max(n - 1, 1).bit_length(), self.cfg.model.ensemble_size
+        # padded to a multiple of 256 rows: one compiled shape for every episode of up to
+        # 256 steps (1 024 for the 1 000-step tasks), however early an episode ends
+        size, b = 256 * -(-n // 256), self.cfg.model.ensemble_size
         def padded(x):
             x = np.concatenate([x, np.zeros((size - n,) + x.shape[1:], x.dtype)])
             return jnp.broadcast_to(jnp.asarray(x), (b,) + x.shape)
@@ -223,22 +279,14 @@ class CASEAgent:
             n_up, cfg.critic.batch_size, safe_only=False, with_costs=True))
         safe_starts = jnp.asarray(buffer.start_states(n_up, cfg.actor.batch_size,
                                                       safe_only=True))
-        t_critic = t_actor = 0.0
-        for j in range(n_up):
-            t0 = time.perf_counter()
-            self.params, critic_opt, c_info = self._critic_step(
-                self.params, self.opt_states.critics, starts[j], start_costs[j],
-                self._next_key(), cfg, self.cost_fn)
-            jax.block_until_ready(self.params.value)
-            t1 = time.perf_counter()
-            self.params, policy_opt, a_info = self._actor_step(
-                self.params, self.opt_states.policy, safe_starts[j],
-                self._next_key(), cfg, self.cost_limit, self.cost_fn)
-            jax.block_until_ready(self.params.policy)
-            t_actor += time.perf_counter() - t1
-            t_critic += t1 - t0
-            self.opt_states = self.opt_states._replace(critics=critic_opt, policy=policy_opt)
-        out.update({k: float(v) for k, v in {**c_info, **a_info}.items()})
-        out["time_critics"], out["time_actor"] = t_critic, t_actor
+        t0 = time.perf_counter()
+        self.key, keys = self._key_chain(self.key, 2 * n_up)
+        self.params, critic_opt, policy_opt, info = self._update_pairs(
+            self.params, self.opt_states.critics, self.opt_states.policy, starts,
+            start_costs, safe_starts, keys.reshape((n_up, 2) + keys.shape[1:]), cfg,
+            self.cost_limit, self.cost_fn)
+        self.opt_states = self.opt_states._replace(critics=critic_opt, policy=policy_opt)
+        out.update({k: float(v) for k, v in jax.device_get(info).items()})
+        out["time_updates"] = time.perf_counter() - t0
         out["lagrange_multiplier"] = float(self.params.lagrange)
         return out

@@ -98,13 +98,17 @@ def safety_filter_objective(plan, horizon: int, state, models, critics, fns: Fil
 
 def optimise_plan(init_plan, horizon: int, state, models, critics, fns: FilterFns,
                   cfg: FilterConfig, low=-1.0, high=1.0):
-    """Projected gradient descent on eq. (5): ``cfg.optimization_steps`` steps of
-    ``cfg.optimizer`` with ``cfg.learning_rate``, actions kept in the box. Returns the
-    lowest-objective iterate seen (the initial plan included), so the result never
-    scores worse than the start."""
+    """Minimise eq. (5) over the planned actions, kept in the box [low, high].
+
+    ``cfg.optimizer`` "sgd" (the paper: ``cfg.optimization_steps`` projected gradient
+    steps of size ``cfg.learning_rate``) or "adam" return the lowest-objective iterate
+    seen (the initial plan included), so the result never scores worse than the start;
+    "search" is :func:`step_size_search`. Returns (plan, its objective)."""
     objective = jax.value_and_grad(
         lambda p: safety_filter_objective(p, horizon, state, models, critics, fns,
                                           cfg.pessimism))
+    if cfg.optimizer == "search":
+        return step_size_search(objective, init_plan, cfg, low, high)
     opt = optax.adam(cfg.learning_rate) if cfg.optimizer == "adam" else optax.sgd(
         cfg.learning_rate)
 
@@ -124,6 +128,45 @@ def optimise_plan(init_plan, horizon: int, state, models, critics, fns: FilterFn
     final_val = objective(plan)[0]
     better = final_val < best_val
     return jnp.where(better, plan, best_plan), jnp.where(better, final_val, best_val)
+
+
+def search_step_sizes(cfg: FilterConfig):
+    """The candidate step sizes of "search": ``cfg.learning_rate`` times 2^k, k from -2
+    up, ``cfg.search_candidates`` of them (0.025 .. 3.2 at the defaults)."""
+    return cfg.learning_rate * 2.0 ** (jnp.arange(cfg.search_candidates) - 2.0)
+
+
+def step_size_search(value_and_grad, init_plan, cfg: FilterConfig, low=-1.0, high=1.0):
+    """Projected gradient descent on eq. (5) that picks each step's size among
+    :func:`search_step_sizes`, all candidates scored (and differentiated) in one batched
+    rollout, and stops as soon as no candidate lowers the objective, after at most
+    ``cfg.optimization_steps`` iterations.
+
+    Why: a decision is bound by reading the ensemble's weights once per rollout (batch-1
+    matrix-vector products), so scoring eight candidate plans costs little more than one,
+    and a step size fitted to each state converges in a few iterations where a fixed one
+    needs the paper's 50 (docs/performance.md). The objective never rises: a candidate is
+    taken only when it is lower."""
+    sizes = search_step_sizes(cfg)
+    batched = jax.vmap(value_and_grad)
+    v0, g0 = value_and_grad(init_plan)
+
+    def cond(carry):
+        i, _, _, _, done = carry
+        return (i < cfg.optimization_steps) & ~done
+
+    def body(carry):
+        i, plan, val, grad, _ = carry
+        candidates = jnp.clip(plan[None] - sizes[:, None, None] * grad[None], low, high)
+        vals, grads = batched(candidates)
+        k = jnp.argmin(vals)
+        better = vals[k] < val
+        return (i + 1, jnp.where(better, candidates[k], plan), jnp.where(better, vals[k], val),
+                jnp.where(better, grads[k], grad), ~better)
+
+    _, plan, val, _, _ = jax.lax.while_loop(
+        cond, body, (jnp.zeros((), jnp.int32), init_plan, v0, g0, jnp.zeros((), bool)))
+    return plan, val
 
 
 def safety_filter(policy_action, state, models, critics, fns: FilterFns, cfg: FilterConfig,

@@ -20,6 +20,9 @@ ALGOS = {
     "case-mean": ["filter.pessimism=mean"],
     "case-notail": ["filter.base_policy_tail=false"],
     "case-safety-termination": ["critic.safety_uses_termination=true"],
+    # Table 3's filter optimiser as printed: 50 plain gradient steps at lr 0.1
+    "case-paper-filter": ["filter.optimizer=sgd", "filter.optimization_steps=50",
+                          "filter.learning_rate=0.1"],
 }
 
 

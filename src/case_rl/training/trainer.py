@@ -22,7 +22,7 @@ from case_rl.training.replay import FIELDS, ReplayBuffer
 METRIC_COLUMNS = [
     "episode", "env_steps", "episode_return", "episode_cost", "episode_length",
     "violation_rate", "filter_rate", "lagrange_multiplier", "wall_time",
-    "time_acting", "time_model", "time_critics", "time_actor",
+    "time_acting", "time_model", "time_updates",
     "filter_latency_ms", "model_nll", "model_nll_heldout", "value_loss", "safety_loss",
     "cost_return",
 ]
@@ -137,7 +137,7 @@ class Trainer:
         self.buffer.add_episode(transitions)
         self.episode += 1
         self.env_steps += stats.episode_length
-        upd = {"time_model": 0.0, "time_critics": 0.0, "time_actor": 0.0,
+        upd = {"time_model": 0.0, "time_updates": 0.0,
                "lagrange_multiplier": float(self.agent.params.lagrange)}
         if self.episode >= max(self.cfg.train.warmup_episodes, 1):
             upd.update(self.agent.update(self.buffer, fresh=transitions))

@@ -1,0 +1,89 @@
+"""The fused update phase computes what the per-step loop computed, and nothing
+recompiles once training is warm."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax._src import dispatch, monitoring
+
+from case_rl.agents.case import CASEAgent, actor_step, critic_step, key_chain, update_pairs
+from case_rl.config import CASEConfig
+from case_rl.training.trainer import Trainer
+
+from conftest import TINY
+
+SMALL = ["model.ensemble_size=3", "model.hidden_units=32", "critic.hidden_units=32",
+         "actor.hidden_units=32", "critic.batch_size=16", "actor.batch_size=16"]
+
+
+def _agent(extra=()):
+    cfg = CASEConfig().with_overrides(SMALL + list(extra))
+    agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(3), 0.5, 0.1)
+    return agent, cfg
+
+
+def test_key_chain_is_the_stream_of_successive_splits():
+    key = jax.random.PRNGKey(7)
+    final, subs = key_chain(key, 4)
+    for i in range(4):
+        key, sub = jax.random.split(key)
+        np.testing.assert_array_equal(np.asarray(subs[i]), np.asarray(sub))
+    np.testing.assert_array_equal(np.asarray(final), np.asarray(key))
+
+
+def test_update_pairs_match_the_per_step_loop():
+    agent, cfg = _agent()
+    rng = np.random.default_rng(0)
+    n_up = 3
+    starts = jnp.asarray(rng.normal(size=(n_up, 16, 6)), jnp.float32)
+    start_costs = jnp.asarray(rng.uniform(size=(n_up, 16)) < 0.3, jnp.float32)
+    safe = jnp.asarray(rng.normal(size=(n_up, 16, 6)), jnp.float32)
+    final, keys = key_chain(jax.random.PRNGKey(11), 2 * n_up)
+    keys = keys.reshape((n_up, 2) + keys.shape[1:])
+
+    # the pre-fusion loop: one jitted critic step and one actor step per pair
+    params, c_opt, p_opt = agent.params, agent.opt_states.critics, agent.opt_states.policy
+    cs, acs = eqx.filter_jit(critic_step), eqx.filter_jit(actor_step)
+    for j in range(n_up):
+        params, c_opt, c_info = cs(params, c_opt, starts[j], start_costs[j], keys[j, 0], cfg)
+        params, p_opt, a_info = acs(params, p_opt, safe[j], keys[j, 1], cfg, 0.1)
+    loop_info = {**c_info, **a_info}
+
+    fused, fc_opt, fp_opt, info = eqx.filter_jit(update_pairs)(
+        agent.params, agent.opt_states.critics, agent.opt_states.policy, starts, start_costs,
+        safe, keys, cfg, 0.1)
+    a = jax.tree_util.tree_leaves(eqx.filter((params, c_opt, p_opt), eqx.is_array))
+    b = jax.tree_util.tree_leaves(eqx.filter((fused, fc_opt, fp_opt), eqx.is_array))
+    assert len(a) == len(b) and len(a) > 20
+    moved = 0
+    for x, y, x0 in zip(a, b, jax.tree_util.tree_leaves(
+            eqx.filter((agent.params, agent.opt_states.critics, agent.opt_states.policy),
+                       eqx.is_array))):
+        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=2e-5, atol=2e-6)
+        moved += not np.array_equal(np.asarray(x), np.asarray(x0))
+    assert moved > 10  # the comparison is between trained parameters, not initial ones
+    for k, v in loop_info.items():
+        np.testing.assert_allclose(float(info[k]), float(v), rtol=2e-5, atol=2e-6)
+
+
+def test_no_recompilation_after_warm_up(tmp_path):
+    cfg = CASEConfig().with_overrides(TINY + ["filter.warmup_episodes=1",
+                                              "train.total_steps=100000"])
+    trainer = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
+    for _ in range(3):  # first update, first filtered episode, one more for shapes
+        trainer.train_episode()
+    lowered = []
+
+    def listen(event, duration, **kwargs):
+        if event == dispatch.JAXPR_TO_MLIR_MODULE_EVENT:
+            lowered.append(kwargs.get("fun_name", "?"))
+
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        for _ in range(3):
+            trainer.train_episode()
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+    assert trainer.episode == 6
+    assert lowered == [], f"compiled again after warm-up: {lowered}"
