@@ -30,6 +30,22 @@ def test_defaults_are_table3():
     assert (paper.optimizer, paper.optimization_steps, paper.learning_rate) == ("sgd", 50, 0.1)
 
 
+@pytest.mark.parametrize("raw, expected", [
+    ("1e-3", 1e-3), ("1E6", 1e6), ("-2.5e+2", -250.0), (".5", 0.5), ("3", 3), ("010", 10),
+    ("true", True), ("False", False), ("null", None), ("1:00", "1:00"), ("0x10", "0x10")])
+def test_set_values_are_read_as_a_user_means_them(raw, expected):
+    from case_rl.config import parse_value
+    got = parse_value(raw)
+    assert got == expected and type(got) is type(expected)
+
+
+def test_scientific_learning_rate_and_decimal_integers_through_overrides():
+    cfg = CASEConfig().with_overrides(["critic.learning_rate=1e-3", "model.hidden_units=010"])
+    assert cfg.critic.learning_rate == 1e-3 and cfg.model.hidden_units == 10
+    with pytest.raises(ConfigError, match="accepted: a number"):
+        CASEConfig().with_overrides(["critic.learning_rate=1:00"])
+
+
 def test_override_parses_and_types():
     cfg = CASEConfig().with_overrides(["filter.enabled=false", "filter.pessimism=mean",
                                        "critic.batch_size=8", "actor.cost_limit=0.5"])

@@ -10,15 +10,19 @@ set with margin against the runs measured on two machines (the first 730 steps o
 docs/runs/quad2d-stab-s1-1600-u100-*.csv, and a rerun on a slower AMD EPYC):
 
 - violations / steps, filter vs none: 108 / 732 (14.8 %) vs 303 / 789 (38.4 %), ratio
-  0.38; rerun 110 / 775 (14.2 %) vs 274 / 788 (34.8 %), ratio 0.41. Asserted: < 0.6.
+  0.38; rerun 110 / 775 (14.2 %) vs 274 / 788 (34.8 %), ratio 0.41 (both with the paper's
+  eq. (5) optimiser, 50 sgd steps). With the default since 2026-12-15 (10 adam steps, lr
+  0.2; docs/performance.md): 149 / 783 (19.0 %) vs 298 / 784 (38.0 %), ratio 0.50, of
+  which 43 vs 192 after the warm-up. Asserted: < 0.6.
 - CASE's return, episode 1 vs the mean of its last 2 episodes (4 and 5): 30.0 vs 130.3
-  (4.3x); rerun 30.0 vs 185.5 (6.2x). Asserted: > 3x.
+  (4.3x); rerun 30.0 vs 185.5 (6.2x); with the adam default 30.0 vs 112.0 (3.7x).
+  Asserted: > 3x.
 - Without the filter the policy also learns, but later and unevenly (rerun: 26-37 in
   episodes 4, 5, 7, 115 in episode 6), so for it only the best episode is checked: 152.0 and
   114.7 vs 30.0. Asserted: > 2.5x.
 
-Why seed 1 and 730 steps: two default-config runs cost 45-65 s per episode here, so the
-suite affords about 6 episodes each. Seed 0 shows the same effect at 1 600 steps
+Why seed 1 and 730 steps: two default-config runs cost 45-65 s per episode here (35-45 s
+since the fused update phase), so the suite affords about 6 episodes each. Seed 0 shows the same effect at 1 600 steps
 (6.8 % vs 19.0 %, docs/results.md) but only late: up to ~1 100 steps the filtered run is
 behind (126 / 1 090 vs 97 / 1 073; its episode 5 has 43 violations) and it is ahead from
 ~1 300 steps on, so a seed-0 test would need twice the time.

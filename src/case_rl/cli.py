@@ -8,8 +8,8 @@ import sys
 import time
 from pathlib import Path
 
-from case_rl.config import CASEConfig, ConfigError
-from case_rl.training.checkpoint import CheckpointError
+from case_rl.config import CASEConfig
+from case_rl.errors import CaseRLError
 
 
 def _build_config(args) -> CASEConfig:
@@ -236,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     enable_compilation_cache()
     try:
         return args.func(args)
-    except (ConfigError, CheckpointError, ImportError, KeyError, ValueError, FileNotFoundError,
+    except (CaseRLError, ImportError, KeyError, ValueError, FileNotFoundError,
             FileExistsError) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
         print(f"case-rl: error: {msg}", file=sys.stderr)

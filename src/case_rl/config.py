@@ -12,14 +12,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-import yaml
+from case_rl.errors import CaseRLError
 
 
-class ConfigError(ValueError):
+class ConfigError(CaseRLError, ValueError):
     """A configuration key or value is not accepted."""
 
 
@@ -96,13 +97,15 @@ class ActorConfig:
     max_log_std: float = 1.0  # not in paper
     lagrange_lr: float = 3e-4
     lagrange_init: float = 0.0  # not in paper
+    # not in paper: a multiplier above this stops the run as diverged (docs/configuration.md)
+    max_lagrange: float = 1000.0
     # l of eq. (1); None = the task's own default (envs registry).
     cost_limit: float | None = None
     normalize_inputs: bool = False  # not in paper: standardise states with the model's stats
 
     def validate(self) -> None:
         _positive(self, "hidden_layers", "hidden_units", "batch_size", "learning_rate",
-                  "grad_clip", "lagrange_lr")
+                  "grad_clip", "lagrange_lr", "max_lagrange")
         if self.tail_start < 0:
             raise ConfigError("actor.tail_start must be >= 0")
         if self.lagrange_init < 0:
@@ -202,7 +205,7 @@ class CASEConfig:
         return cfg.validate()
 
     def set(self, dotted_key: str, value: Any) -> "CASEConfig":
-        """Return a copy with ``section.key`` set to ``value`` (a string is parsed as YAML)."""
+        """Return a copy with ``section.key`` set to ``value`` (a string is parsed by :func:`parse_value`)."""
         sections = {f.name: f for f in dataclasses.fields(self)}
         parts = dotted_key.split(".")
         if len(parts) != 2 or parts[0] not in sections:
@@ -235,12 +238,30 @@ def all_keys() -> list[str]:
             for f in dataclasses.fields(getattr(cfg, s.name))]
 
 
+_INT = re.compile(r"[+-]?[0-9]+")
+_FLOAT = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?")
+
+
+def parse_value(raw: str) -> Any:
+    """A ``--set`` value as a user means it: ``true``/``false``, ``null``, decimal integers
+    (``010`` is 10, not YAML 1.1's octal 8), floats in any usual notation (``1e-3``,
+    ``1E6``, ``.5``), anything else a string (``1:00`` stays "1:00", not sexagesimal 60)."""
+    text = raw.strip()
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low in ("null", "none", "~"):
+        return None
+    if _INT.fullmatch(text):
+        return int(text, 10)
+    if _FLOAT.fullmatch(text) or low.lstrip("+-") in ("inf", "infinity", "nan"):
+        return float(text)
+    return raw
+
+
 def _coerce(key: str, value: Any, hint: Any) -> Any:
     if isinstance(value, str):
-        try:
-            value = yaml.safe_load(value) if value.strip() != "" else value
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{key}: cannot parse value {value!r}: {e}") from None
+        value = parse_value(value)
     origin = typing.get_origin(hint)
     args = typing.get_args(hint)
     if origin is Literal:

@@ -45,6 +45,12 @@ class DeployedPolicy:
             raise ValueError(f"observation has NaN/inf entries: {obs}")
         fn = self._act if use_filter else self._policy
         action, policy_action, triggered, worst = fn.call(obs)
+        if not np.all(np.isfinite(action)):
+            # never hand a robot NaN: parameters that export accepted cannot produce one
+            # from a finite state unless they were altered or the network overflowed
+            raise DeployError(f"the policy returned a non-finite action {np.asarray(action)} "
+                              f"for a finite observation; its parameters have diverged or "
+                              f"overflow float32 at this state; do not use this artifact")
         info = {"intervened": bool(triggered), "policy_action": np.asarray(policy_action),
                 "worst_safety_value": float(worst)}
         return np.asarray(action), info

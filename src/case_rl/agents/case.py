@@ -17,11 +17,12 @@ import optax
 
 from case_rl.agents.actor import actor_loss, lagrange_update
 from case_rl.agents.critics import (
-    critic_inputs, critic_loss, critic_targets, init_critic_ensemble)
+    critic_inputs, critic_loss, critic_targets, ensemble_values, init_critic_ensemble)
 from case_rl.agents.imagination import imagine_ensemble, random_action_branches
 from case_rl.agents.policy import init_policy, policy_mean_action, policy_sample
 from case_rl.agents.safety_filter import FilterFns, FilterResult, safety_filter
 from case_rl.config import CASEConfig
+from case_rl.errors import TrainingDivergedError
 from case_rl.models.dynamics import (
     fit_stats, identity_stats, init_model, make_model_optimizer, model_nll, model_train,
     predict_member)
@@ -141,14 +142,41 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
         s, s_cost, safe_s, k = xs
         p = eqx.combine(arrays, static)
         p, critic_opt, c_info = critic_step(p, critic_opt, s, s_cost, k[0], cfg, cost_fn)
+        # finite parameters can still be absurd (1e30 weights): also check what the
+        # updated networks output on this batch, so the part that broke is the one named
+        members = jnp.broadcast_to(s, (cfg.model.ensemble_size,) + s.shape)
+        finite = {"critics": all_finite((
+            p.value, p.safety, c_info, ensemble_values(p.value, members, p.stats, cfg.critic),
+            ensemble_values(p.safety, members, p.stats, cfg.critic)))}
         p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[1], cfg, cost_limit,
                                            cost_fn)
-        return (eqx.filter(p, eqx.is_array), critic_opt, policy_opt), {**c_info, **a_info}
+        # divergence checks, one reduction each, inside the same call (no host round trip)
+        finite["actor"] = all_finite((p.policy, a_info, policy_mean_action(
+            p.policy, safe_s, cfg.actor, p.stats)))
+        finite["lambda"] = all_finite(p.lagrange)
+        return (eqx.filter(p, eqx.is_array), critic_opt, policy_opt), (
+            {**c_info, **a_info}, finite)
 
-    (arrays, critic_opt, policy_opt), infos = jax.lax.scan(
+    (arrays, critic_opt, policy_opt), (infos, finite) = jax.lax.scan(
         pair, (arrays, critic_opt, policy_opt), (starts, start_costs, safe_starts, keys))
     last = jax.tree_util.tree_map(lambda x: x[-1], infos)
+    # index of the first pair whose part went non-finite (the number of pairs if none):
+    # once one part diverges the others follow, so the first one is the one to name
+    n = starts.shape[0]
+    for part in DIVERGENCE_PARTS:
+        last[f"nonfinite_{part}"] = jnp.where(jnp.all(finite[part]), n,
+                                              jnp.argmin(finite[part]))
     return eqx.combine(arrays, static), critic_opt, policy_opt, last
+
+
+DIVERGENCE_PARTS = ("critics", "actor", "lambda")  # their order within one pair
+
+
+def all_finite(tree) -> jnp.ndarray:
+    """True when every array leaf of ``tree`` is finite (one fused reduction)."""
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
+              if eqx.is_array(x)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
 
 
 def known_state_cost(cfg: CASEConfig):
@@ -164,6 +192,25 @@ def known_state_cost(cfg: CASEConfig):
                          f"cost function of the state; tasks that have one: "
                          f"{', '.join(known)}; otherwise use model.cost_source=learned")
     return fn
+
+
+def check_finite(info: dict, lagrange: float, n_pairs: int, cfg: CASEConfig) -> None:
+    """Raise :class:`TrainingDivergedError` naming the part (critics, actor, lambda) that
+    went non-finite first in the update pairs, or a lambda above ``actor.max_lagrange``."""
+    hints = {"critics": f"critic.learning_rate (now {cfg.critic.learning_rate})",
+             "actor": f"actor.learning_rate (now {cfg.actor.learning_rate})",
+             "lambda": f"actor.lagrange_lr (now {cfg.actor.lagrange_lr})"}
+    bad = [(int(info[f"nonfinite_{p}"]), i, p) for i, p in enumerate(DIVERGENCE_PARTS)
+           if int(info[f"nonfinite_{p}"]) < n_pairs]
+    if bad:
+        pair, _, part = min(bad)
+        raise TrainingDivergedError(
+            f"{part}: non-finite loss or parameters in update pair {pair + 1} of {n_pairs}; "
+            f"lower {hints[part]}")
+    if lagrange > cfg.actor.max_lagrange:
+        raise TrainingDivergedError(
+            f"lambda: Lagrange multiplier {lagrange:.4g} exceeds actor.max_lagrange "
+            f"({cfg.actor.max_lagrange:g}); lower {hints['lambda']} or check actor.cost_limit")
 
 
 class CASEAgent:
@@ -200,6 +247,7 @@ class CASEAgent:
         self._actor_step = eqx.filter_jit(actor_step)
         self._key_chain = jax.jit(key_chain, static_argnums=1)
         self._update_pairs = eqx.filter_jit(update_pairs)
+        self._all_finite = eqx.filter_jit(all_finite)
 
     def _next_key(self):
         self.key, sub = jax.random.split(self.key)
@@ -268,6 +316,11 @@ class CASEAgent:
         model, model_opt, losses = self._model_train(
             self.params.model, self.opt_states.model, stats, batches, weights, cfg.model)
         losses = np.asarray(losses)
+        if not (np.all(np.isfinite(losses)) and bool(self._all_finite(model))):
+            raise TrainingDivergedError(
+                "model: non-finite NLL or parameters after this episode's model update "
+                f"(last losses {losses[-3:]}); lower model.learning_rate "
+                f"(now {cfg.model.learning_rate})")
         self.params = eqx.tree_at(lambda p: p.model, self.params, model)
         self.opt_states = self.opt_states._replace(model=model_opt)
         out["model_nll"] = float(losses[-1])
@@ -281,12 +334,15 @@ class CASEAgent:
                                                       safe_only=True))
         t0 = time.perf_counter()
         self.key, keys = self._key_chain(self.key, 2 * n_up)
-        self.params, critic_opt, policy_opt, info = self._update_pairs(
+        params, critic_opt, policy_opt, info = self._update_pairs(
             self.params, self.opt_states.critics, self.opt_states.policy, starts,
             start_costs, safe_starts, keys.reshape((n_up, 2) + keys.shape[1:]), cfg,
             self.cost_limit, self.cost_fn)
+        info = jax.device_get(info)
+        check_finite(info, float(params.lagrange), n_up, cfg)
+        self.params = params  # only a finite update is kept
         self.opt_states = self.opt_states._replace(critics=critic_opt, policy=policy_opt)
-        out.update({k: float(v) for k, v in jax.device_get(info).items()})
+        out.update({k: float(v) for k, v in info.items() if not k.startswith("nonfinite_")})
         out["time_updates"] = time.perf_counter() - t0
         out["lagrange_multiplier"] = float(self.params.lagrange)
         return out

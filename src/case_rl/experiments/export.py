@@ -24,7 +24,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from case_rl.agents.case import act_step
+from case_rl.agents.case import act_step, all_finite
+from case_rl.errors import TrainingDivergedError
 from case_rl.experiments.evaluate import load_agent
 
 FORMAT = "case-rl-policy-v1"
@@ -44,6 +45,9 @@ def exported_act(params, cfg, eps_safe: float, obs_dim: int, use_filter: bool) -
 
 def export_agent(run_dir: str | Path, out: str | Path, overrides: list[str] | None = None) -> Path:
     agent, cfg = load_agent(run_dir, overrides)
+    if not bool(all_finite(eqx.filter(agent.params, eqx.is_array))):
+        raise TrainingDivergedError(f"{run_dir}: the parameters hold NaN/inf (the training "
+                                    "diverged); nothing exported")
     out = Path(out)
     blobs = {
         "act.jaxexport": exported_act(agent.params, cfg, agent.eps_safe, agent.obs_dim, True),

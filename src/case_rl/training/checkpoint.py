@@ -20,10 +20,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from case_rl.errors import CaseRLError
+
 FORMAT = "case-rl-checkpoint-v1"
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(CaseRLError, RuntimeError):
     pass
 
 

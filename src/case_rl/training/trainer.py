@@ -16,6 +16,7 @@ import numpy as np
 from case_rl.agents.case import CASEAgent
 from case_rl.config import CASEConfig
 from case_rl.envs import get_spec, make
+from case_rl.errors import TrainingDivergedError
 from case_rl.training.logger import RunLogger
 from case_rl.training.replay import FIELDS, ReplayBuffer
 
@@ -124,6 +125,14 @@ class Trainer:
             checkpoint.save(self)
             logger.close()
             raise
+        except TrainingDivergedError as e:
+            # nothing of the diverged update is written: the last checkpoint stays as it was
+            logger.close()
+            last = checkpoint.find(self.out_dir)
+            where = f"last good checkpoint: {last}" if last else "no checkpoint was written yet"
+            raise TrainingDivergedError(
+                f"training diverged in the update after episode {self.episode}: {e}; "
+                f"{where} (resume it with other settings, or start again)") from None
         checkpoint.save(self)
         checkpoint.save_final_params(self.agent, self.out_dir / "final_params.eqx")
         logger.close()
