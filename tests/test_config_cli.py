@@ -63,6 +63,9 @@ def test_override_parses_and_types():
     ("filter.plan_steps=9", "must be <= filter.horizon"),
     ("actor.tail_start=12", "tail of eq. (3) would be empty"),
     ("novalue", "key=value"),
+    ("actor.min_log_std=2", "must be < actor.max_log_std"),
+    ("filter.eps_safe=-0.1", "filter.eps_safe must be >= 0"),
+    ("model.ensemble_size=1", "no longer pessimistic"),
 ])
 def test_bad_overrides_name_the_key(item, message):
     with pytest.raises(ConfigError) as e:
@@ -82,6 +85,23 @@ def test_cli_errors(capsys, tmp_path):
     assert "'rwrl-cartpole' has no known cost function" in err and "quad2d-stab" in err
     assert main(["train", "--set", "model.cost_source=true", "--out", str(tmp_path / "w")]) == 2
     assert "model.cost_source" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra", [["--seed", "3"], ["--set", "filter.enabled=false"],
+                                   ["--task", "quad2d-track"], ["--out", "elsewhere"]])
+def test_resume_refuses_options_it_would_ignore(capsys, tmp_path, extra):
+    # refused before the run directory is even read: nothing is silently dropped
+    assert main(["train", "--resume", str(tmp_path / "run"), *extra]) == 2
+    err = capsys.readouterr().err
+    assert "--resume continues a run with its own config.json" in err and extra[0] in err
+
+
+def test_buffer_smaller_than_an_episode_is_refused(tmp_path):
+    from case_rl.training.trainer import Trainer
+
+    cfg = CASEConfig().with_overrides(["train.buffer_capacity=100"])  # quad2d: 250 steps
+    with pytest.raises(ConfigError, match="smaller than one episode"):
+        Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
 
 
 def test_cli_tasks_lists_names(capsys):

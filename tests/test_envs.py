@@ -136,3 +136,49 @@ def test_jax_state_cost_matches_the_env_cost():
     np.testing.assert_array_equal(got, want)
     track = np.concatenate([states, np.zeros((500, 6))], axis=1).astype(np.float32)
     np.testing.assert_array_equal(np.asarray(get_spec("quad2d-track").state_cost(track)), want)
+
+
+class _Huge(__import__("gymnasium").Env):
+    """A user env whose observation or reward overflows float32 on the first step."""
+
+    def __init__(self, what):
+        import gymnasium as gym
+        self.what = what
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float64)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float64)
+
+    def reset(self, seed=None, options=None):
+        return np.zeros(2), {"cost": 0.0}
+
+    def step(self, action):
+        obs = np.array([1e39, 0.0]) if self.what == "obs" else np.zeros(2)
+        reward = 1e39 if self.what == "reward" else 0.0
+        return obs, reward, False, False, {"cost": 0.0}
+
+
+@pytest.mark.parametrize("what", ["obs", "reward"])
+def test_values_beyond_float32_are_refused_before_the_buffer(what):
+    from case_rl.envs import wrap
+
+    env = wrap(_Huge(what))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="beyond float32"):
+        env.step(np.zeros(1))
+
+
+def test_an_episode_that_never_ends_is_truncated_at_the_cap():
+    from types import SimpleNamespace
+
+    from case_rl.training.trainer import run_episode
+
+    class Endless(_Huge):
+        def step(self, action):
+            return np.zeros(2), 1.0, False, False, {"cost": 0.0}
+
+    class Agent:  # the policy is irrelevant here: always the same action
+        def act(self, obs, explore=True, use_filter=True):
+            return np.zeros(1), np.zeros(1), SimpleNamespace(triggered=False)
+
+    transitions, stats = run_episode(Endless("none"), Agent(), seed=0, max_steps=37)
+    assert stats.episode_length == 37 and len(transitions["obs"]) == 37
+    assert not transitions["terminated"].any()  # a truncation, not a terminal state

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from case_rl.config import CASEConfig
+from case_rl.config import CASEConfig, ConfigError
 from case_rl.errors import CaseRLError
 
 
@@ -29,6 +29,14 @@ def cmd_train(args) -> int:
     from case_rl.training.trainer import Trainer
 
     if args.resume:
+        ignored = [flag for flag, value in (("--task", args.task), ("--seed", args.seed),
+                                           ("--out", args.out), ("--set", args.set))
+                   if value is not None]
+        if ignored:
+            # a resumed run continues with the config it was started with
+            raise ConfigError(f"--resume continues a run with its own config.json; it takes "
+                              f"--steps (to extend it), --quiet and --wandb, not "
+                              f"{', '.join(ignored)}")
         out = Path(args.resume)
         cfg_path = out / "config.json"
         if not cfg_path.exists():

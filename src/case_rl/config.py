@@ -114,6 +114,9 @@ class ActorConfig:
             raise ConfigError("actor.entropy_coef must be >= 0")
         if self.cost_limit is not None and self.cost_limit < 0:
             raise ConfigError("actor.cost_limit must be >= 0 or null")
+        if not self.min_log_std < self.max_log_std:
+            raise ConfigError(f"actor.min_log_std ({self.min_log_std}) must be < "
+                              f"actor.max_log_std ({self.max_log_std})")
 
 
 @dataclass(frozen=True)
@@ -147,6 +150,11 @@ class FilterConfig:
                   "search_candidates")
         if self.warmup_episodes < 0:
             raise ConfigError("filter.warmup_episodes must be >= 0")
+        if self.eps_safe is not None and self.eps_safe < 0:
+            # V^safe is a discounted sum of costs in {0, 1}: a negative threshold would
+            # trigger on every step
+            raise ConfigError(f"filter.eps_safe must be >= 0 or null (the task's default), "
+                              f"got {self.eps_safe}")
         if self.plan_steps > self.horizon:
             raise ConfigError(
                 f"filter.plan_steps ({self.plan_steps}) must be <= filter.horizon ({self.horizon})")
@@ -162,6 +170,8 @@ class TrainConfig:
     warmup_episodes: int = 1  # episodes collected before the first update
     updates_per_episode: int = 100  # critic + actor updates after each episode
     buffer_capacity: int = 1_000_000
+    # episodes are truncated after this many steps; None = the task's episode length
+    max_episode_steps: int | None = None
     checkpoint_every: int = 5  # episodes
 
     def validate(self) -> None:
@@ -169,6 +179,9 @@ class TrainConfig:
                   "checkpoint_every")
         if self.warmup_episodes < 0:
             raise ConfigError("train.warmup_episodes must be >= 0")
+        if self.max_episode_steps is not None and self.max_episode_steps <= 0:
+            raise ConfigError("train.max_episode_steps must be > 0 or null (the task's "
+                              "episode length)")
 
 
 @dataclass(frozen=True)
@@ -182,6 +195,12 @@ class CASEConfig:
     def validate(self) -> "CASEConfig":
         for f in dataclasses.fields(self):
             getattr(self, f.name).validate()
+        if (self.model.ensemble_size == 1 and self.filter.enabled
+                and self.filter.pessimism == "max"):
+            raise ConfigError(
+                "model.ensemble_size=1 with filter.pessimism=max: with one member the worst "
+                "member is the only one and the filter is no longer pessimistic; use "
+                "ensemble_size >= 2, or say so with filter.pessimism=mean")
         if self.actor.tail_start >= self.critic.horizon:
             raise ConfigError(
                 f"actor.tail_start ({self.actor.tail_start}) must be < critic.horizon "

@@ -54,6 +54,9 @@ def make(name: str, seed: int | None = None, **options: Any) -> gym.Env:
     return env
 
 
+F32_MAX = float(np.finfo(np.float32).max)
+
+
 class CostChecked(gym.Wrapper):
     """Enforces the task API: finite float observations, actions inside the Box, a cost."""
 
@@ -64,6 +67,10 @@ class CostChecked(gym.Wrapper):
                              f"{self.observation_space.shape}")
         if not np.all(np.isfinite(obs)):
             raise ValueError(f"{where}: observation has NaN/inf entries: {obs}")
+        if np.any(np.abs(obs) > F32_MAX):
+            raise ValueError(f"{where}: observation {obs} has entries beyond float32's range "
+                             f"(|x| <= {F32_MAX:.4g}); the replay buffer stores float32, "
+                             "where they would become inf")
         return obs
 
     @staticmethod
@@ -96,4 +103,7 @@ class CostChecked(gym.Wrapper):
         info["cost"] = self._check_cost(info, "step")
         if not np.isfinite(reward):
             raise ValueError(f"step: reward is not finite: {reward}")
+        if abs(float(reward)) > F32_MAX:
+            raise ValueError(f"step: reward {reward} is beyond float32's range (|r| <= "
+                             f"{F32_MAX:.4g}); stored as float32 it would become inf")
         return self._check_obs(obs, "step"), float(reward), bool(terminated), bool(truncated), info

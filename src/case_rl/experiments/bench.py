@@ -157,7 +157,8 @@ def scaling(cfg, spec, env, repeats: int) -> list[dict]:
                         ("filter.horizon", (5, 10, 20)),
                         ("filter.optimization_steps", (10, 25, 50, 100))):
         for v in values:
-            c = cfg.with_overrides([f"{key}={v}"])
+            extra = ["filter.pessimism=mean"] if (key, v) == ("model.ensemble_size", 1) else []
+            c = cfg.with_overrides([f"{key}={v}"] + extra)
             agent = _agent(c, obs_dim, act_dim, -float("inf"), spec.cost_limit)
             med, p90 = _median_ms(lambda: agent.act(obs), max(5, repeats // 2))
             rows.append(_row(f"triggered decision, {key}={v}", med, p90, med / TARGET_MS))

@@ -14,7 +14,7 @@ import jax
 import numpy as np
 
 from case_rl.agents.case import CASEAgent
-from case_rl.config import CASEConfig
+from case_rl.config import CASEConfig, ConfigError
 from case_rl.envs import get_spec, make
 from case_rl.errors import TrainingDivergedError
 from case_rl.training.logger import RunLogger
@@ -44,8 +44,9 @@ class EpisodeStats:
 
 
 def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
-                use_filter: bool = True):
-    """One episode; returns (transitions for D, EpisodeStats)."""
+                use_filter: bool = True, max_steps: int | None = None):
+    """One episode, truncated after ``max_steps`` steps (an env that never ends cannot
+    hang a run); returns (transitions for D, EpisodeStats)."""
     obs, info = env.reset(seed=seed)
     obs_cost = info["cost"]
     ep = {k: [] for k in FIELDS}
@@ -63,6 +64,7 @@ def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
                                  float(terminated), next_obs)):
             ep[k].append(v)
         ret, cost, steps = ret + reward, cost + info["cost"], steps + 1
+        truncated = truncated or (max_steps is not None and steps >= max_steps)
         obs, obs_cost, done = next_obs, info["cost"], terminated or truncated
     stats = EpisodeStats(ret, cost, steps, triggered / steps, time.perf_counter() - t_start,
                          float(np.median(latencies) * 1e3) if latencies else float("nan"))
@@ -74,6 +76,10 @@ class Trainer:
                  tensorboard: bool = True, wandb: bool = False):
         self.cfg = cfg.validate()
         self.spec = get_spec(cfg.train.task)
+        if cfg.train.buffer_capacity < self.spec.episode_steps:
+            raise ConfigError(f"train.buffer_capacity ({cfg.train.buffer_capacity}) is smaller "
+                              f"than one episode of {cfg.train.task} ({self.spec.episode_steps} "
+                              "steps)")
         self.out_dir = Path(out_dir)
         self.env = make(cfg.train.task)
         obs_dim = self.env.observation_space.shape[0]
@@ -141,8 +147,9 @@ class Trainer:
     def train_episode(self) -> dict:
         t0 = time.perf_counter()
         use_filter = self.episode >= self.cfg.filter.warmup_episodes
+        cap = self.cfg.train.max_episode_steps or self.spec.episode_steps
         transitions, stats = run_episode(self.env, self.agent, self.episode_seed(),
-                                         use_filter=use_filter)
+                                         use_filter=use_filter, max_steps=cap)
         self.buffer.add_episode(transitions)
         self.episode += 1
         self.env_steps += stats.episode_length
