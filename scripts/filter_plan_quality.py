@@ -119,7 +119,7 @@ def main() -> int:
     ref = results["sgd 50 steps lr 0.1 (paper)"][0][0].mean()
     base = results["sgd 50 steps lr 0.1 (paper)"][0][1].mean()
     print(f"mean eq. (5) objective of the policy's own rollout (no plan): {base:.4f}")
-    print(f"| variant | mean eq. (5) objective | ÷ paper | median ms | p90 ms |")
+    print("| variant | mean eq. (5) objective | ÷ paper | median ms | p90 ms |")
     print("|---|---|---|---|---|")
     for name, runs in results.items():
         obj = runs[0][0].mean()

@@ -48,12 +48,39 @@ def test_sigkill_then_resume_matches_uninterrupted(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     n_before = len(_rows(killed))
     assert n_before < len(_rows(full)), "the run finished before it could be killed"
-    subprocess.run(_cmd(killed, steps, resume=True), check=True, timeout=600)
-    a, b = _rows(full), _rows(killed)
-    assert [r["episode"] for r in b] == [str(i) for i in range(1, len(b) + 1)]  # no duplicates
+    _resume_and_compare(full, killed, steps)
+
+
+def _resume_and_compare(full: Path, interrupted: Path, steps: int) -> None:
+    """Resume ``interrupted`` to the end; its metrics must equal the uninterrupted run's."""
+    subprocess.run(_cmd(interrupted, steps, resume=True), check=True, timeout=600)
+    a, b = _rows(full), _rows(interrupted)
+    assert [r["episode"] for r in b] == [str(i) for i in range(1, len(b) + 1)]  # no gaps
     assert len(a) == len(b)
     for ra, rb in zip(a, b):
         assert {k: ra[k] for k in DETERMINISTIC} == {k: rb[k] for k in DETERMINISTIC}
+
+
+@pytest.mark.parametrize("after_rows, extra_delay", [(2, 0.0), (3, 0.7)])
+def test_ctrl_c_then_resume_matches_uninterrupted(tmp_path, after_rows, extra_delay):
+    """Ctrl-C (SIGINT) during a run, acting or updating: the episode finishes, its row is
+    written, the checkpoint is at that boundary, and the resumed run equals a full one."""
+    steps = 600
+    full, stopped = tmp_path / "full", tmp_path / "stopped"
+    subprocess.run(_cmd(full, steps), check=True, timeout=600)
+    proc = subprocess.Popen(_cmd(stopped, steps), stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        if (stopped / "metrics.csv").exists() and len(_rows(stopped)) >= after_rows:
+            break
+        time.sleep(0.05)
+    time.sleep(extra_delay)
+    os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode != 0 and "stopping after this episode" in err, err[-2000:]
+    n_stopped = len(_rows(stopped))
+    assert n_stopped < len(_rows(full)), "the run finished before it could be interrupted"
+    _resume_and_compare(full, stopped, steps)
 
 
 def test_truncated_checkpoint_is_rejected(tmp_path):

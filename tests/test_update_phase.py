@@ -39,7 +39,7 @@ def test_update_pairs_match_the_per_step_loop():
     starts = jnp.asarray(rng.normal(size=(n_up, 16, 6)), jnp.float32)
     start_costs = jnp.asarray(rng.uniform(size=(n_up, 16)) < 0.3, jnp.float32)
     safe = jnp.asarray(rng.normal(size=(n_up, 16, 6)), jnp.float32)
-    final, keys = key_chain(jax.random.PRNGKey(11), 2 * n_up)
+    _, keys = key_chain(jax.random.PRNGKey(11), 2 * n_up)
     keys = keys.reshape((n_up, 2) + keys.shape[1:])
 
     # the pre-fusion loop: one jitted critic step and one actor step per pair

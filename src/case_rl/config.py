@@ -224,7 +224,8 @@ class CASEConfig:
         return cfg.validate()
 
     def set(self, dotted_key: str, value: Any) -> "CASEConfig":
-        """Return a copy with ``section.key`` set to ``value`` (a string is parsed by :func:`parse_value`)."""
+        """Return a copy with ``section.key`` set to ``value`` (a string is parsed by
+        :func:`parse_value`)."""
         sections = {f.name: f for f in dataclasses.fields(self)}
         parts = dotted_key.split(".")
         if len(parts) != 2 or parts[0] not in sections:

@@ -6,6 +6,9 @@ TensorBoard events, ``checkpoint/`` (atomic, for resume) and ``final_params.eqx`
 
 from __future__ import annotations
 
+import signal
+import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,6 +74,33 @@ def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
     return {k: np.asarray(v, np.float32) for k, v in ep.items()}, stats
 
 
+class DeferredInterrupt:
+    """The first Ctrl-C lets the running episode finish (its update and its metrics row)
+    and then stops with a checkpoint, so a resumed run continues from a state an
+    uninterrupted run also passes through; a second Ctrl-C stops at once and keeps the
+    last periodic checkpoint. Only in the main thread (signal handlers live there)."""
+
+    def __enter__(self):
+        self.requested = self.forced = False
+        self._old = None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            self.forced = True
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\ncase-rl: stopping after this episode's update (Ctrl-C again to stop now, "
+              "losing the episodes since the last checkpoint)", file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
 class Trainer:
     def __init__(self, cfg: CASEConfig, out_dir: str | Path, show_progress: bool = True,
                  tensorboard: bool = True, wandb: bool = False):
@@ -119,16 +149,20 @@ class Trainer:
                            resume_rows=self.episode, wandb=self.wandb)
         progress = logger.progress(self.cfg.train.total_steps, self.env_steps,
                                    self.show_progress)
+        guard = DeferredInterrupt()
         try:
-            with progress:
+            with progress, guard:
                 while self.env_steps < self.cfg.train.total_steps:
                     row = self.train_episode()
                     logger.write(row)
                     progress.advance(row)
                     if self.episode % self.cfg.train.checkpoint_every == 0:
                         checkpoint.save(self)
+                    if guard.requested:
+                        raise KeyboardInterrupt
         except KeyboardInterrupt:
-            checkpoint.save(self)
+            if not guard.forced:  # at an episode boundary: a state a full run also has
+                checkpoint.save(self)
             logger.close()
             raise
         except TrainingDivergedError as e:
