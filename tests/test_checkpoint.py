@@ -12,6 +12,7 @@ import pytest
 
 from case_rl.config import CASEConfig
 from case_rl.training.checkpoint import CheckpointError
+from case_rl.training.rundir import RunDirectoryError, RunLock, existing_run_files
 from case_rl.training.trainer import Trainer
 from conftest import TINY
 
@@ -98,8 +99,44 @@ def test_foreign_directory_and_existing_run(tmp_path):
     (tmp_path / "checkpoint" / "manifest.json").write_text("not json")
     with pytest.raises(CheckpointError, match="manifest.json: not valid JSON"):
         Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train(resume=True)
-    with pytest.raises(FileExistsError, match="--resume"):
+    with pytest.raises(RunDirectoryError, match="--resume"):
         Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train()
+
+
+def test_results_without_a_checkpoint_are_not_overwritten_unless_asked(tmp_path):
+    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=60"])
+    (tmp_path / "metrics.csv").write_text("episode,env_steps\n1,72\n")  # a run's results
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(RunDirectoryError,
+                       match=r"already holds a run \(metrics.csv\).*--overwrite"):
+        Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train()
+    assert (tmp_path / "metrics.csv").read_text().startswith("episode,env_steps\n1,72")
+    Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train(overwrite=True)
+    assert len(_rows(tmp_path)) >= 1 and (tmp_path / "final_params.eqx").exists()
+    assert (tmp_path / "notes.txt").read_text() == "mine"  # only run files are replaced
+
+
+def test_second_process_on_a_locked_run_directory_is_refused(tmp_path):
+    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=60"])
+    with RunLock(tmp_path):  # another process (here: another lock holder) owns the run
+        with pytest.raises(RunDirectoryError, match=r"in use by another case-rl process \(pid"):
+            Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train()
+        assert existing_run_files(tmp_path) == []  # refused before writing anything
+    # the lock is gone with its holder: the same directory now trains
+    Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train()
+    assert (tmp_path / "final_params.eqx").exists()
+
+
+def test_lock_of_a_killed_process_does_not_block(tmp_path):
+    code = ("import time; from case_rl.training.rundir import RunLock; "
+            f"RunLock({str(tmp_path)!r}).acquire(); print('locked', flush=True); time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "locked"
+    with pytest.raises(RunDirectoryError, match=f"pid {proc.pid}"):
+        RunLock(tmp_path).acquire()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    RunLock(tmp_path).acquire().release()  # the stale lock file does not block
 
 
 def test_metrics_lost_after_a_checkpoint_are_restored_on_resume(tmp_path):

@@ -56,7 +56,7 @@ def cmd_train(args) -> int:
             raise ImportError("--wandb needs Weights & Biases: pip install wandb (it is not "
                               "a dependency of case-rl)") from None
     trainer = Trainer(cfg, out, show_progress=not args.quiet, wandb=args.wandb)
-    trainer.train(resume=bool(args.resume))
+    trainer.train(resume=bool(args.resume), overwrite=args.overwrite)
     print(f"run directory: {out}")
     return 0
 
@@ -171,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="override any config value, e.g. --set filter.enabled=false")
     tr.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument("--overwrite", action="store_true",
+                    help="replace the run already in --out (default: refuse)")
     tr.add_argument("--wandb", action="store_true",
                     help="also log to Weights & Biases (needs 'pip install wandb')")
     tr.set_defaults(func=cmd_train)

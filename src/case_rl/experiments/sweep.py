@@ -68,7 +68,9 @@ def train_one(run_dir: str, cfg_dict: dict, resume: bool) -> str:
     from case_rl.training.trainer import Trainer
 
     cfg = CASEConfig.from_dict(cfg_dict)
-    Trainer(cfg, run_dir, show_progress=False).train(resume=resume)
+    # a cell without a checkpoint has nothing to resume: what a killed attempt of this
+    # sweep left there (config, a few metrics rows) is replaced
+    Trainer(cfg, run_dir, show_progress=False).train(resume=resume, overwrite=not resume)
     return run_dir
 
 

@@ -22,6 +22,7 @@ from case_rl.envs import get_spec, make
 from case_rl.errors import TrainingDivergedError
 from case_rl.training.logger import RunLogger
 from case_rl.training.replay import FIELDS, ReplayBuffer
+from case_rl.training.rundir import RunDirectoryError, RunLock, clear_run, existing_run_files
 
 METRIC_COLUMNS = [
     "episode", "env_steps", "episode_return", "episode_cost", "episode_length",
@@ -135,16 +136,29 @@ class Trainer:
         # every episode's initial state is a function of (seed, episode): resumable
         return int(np.random.SeedSequence([self.cfg.train.seed, self.episode]).generate_state(1)[0])
 
-    def train(self, resume: bool = False) -> Path:
+    def train(self, resume: bool = False, overwrite: bool = False) -> Path:
+        """Run Algorithm 1 to ``train.total_steps``; the run directory is locked for the
+        whole run. ``resume`` continues from its checkpoint; a fresh run refuses a
+        directory that already holds run files unless ``overwrite``."""
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        with RunLock(self.out_dir):
+            return self._train(resume, overwrite)
+
+    def _train(self, resume: bool, overwrite: bool) -> Path:
         from case_rl.training import checkpoint
 
-        self.out_dir.mkdir(parents=True, exist_ok=True)
         if resume:
             if not checkpoint.maybe_resume(self):
                 raise FileNotFoundError(f"{self.out_dir}: no checkpoint to resume from")
-        elif checkpoint.find(self.out_dir) is not None:
-            raise FileExistsError(f"{self.out_dir} already holds a run; continue it with "
-                                  f"'case-rl train --resume {self.out_dir}' or choose a new --out")
+        elif existing_run_files(self.out_dir):
+            if not overwrite:
+                found = ", ".join(existing_run_files(self.out_dir))
+                hint = (f"continue it with 'case-rl train --resume {self.out_dir}', "
+                        if checkpoint.find(self.out_dir) is not None else "")
+                raise RunDirectoryError(
+                    f"{self.out_dir} already holds a run ({found}); {hint}choose a new --out, "
+                    "or pass --overwrite to replace it")
+            clear_run(self.out_dir)
         logger = RunLogger(self.out_dir, METRIC_COLUMNS, self.cfg, self.tensorboard,
                            resume_rows=self.episode, wandb=self.wandb)
         progress = logger.progress(self.cfg.train.total_steps, self.env_steps,
