@@ -66,6 +66,8 @@ def test_override_parses_and_types():
     ("actor.min_log_std=2", "must be < actor.max_log_std"),
     ("filter.eps_safe=-0.1", "filter.eps_safe must be >= 0"),
     ("model.ensemble_size=1", "no longer pessimistic"),
+    ("train.seed=-1", "train.seed must be an integer in [0, 2^32)"),
+    ("train.seed=4294967296", "train.seed must be an integer in [0, 2^32)"),
 ])
 def test_bad_overrides_name_the_key(item, message):
     with pytest.raises(ConfigError) as e:

@@ -179,6 +179,8 @@ class TrainConfig:
                   "checkpoint_every")
         if self.warmup_episodes < 0:
             raise ConfigError("train.warmup_episodes must be >= 0")
+        if not 0 <= self.seed < 2**32:
+            raise ConfigError(f"train.seed must be an integer in [0, 2^32), got {self.seed}")
         if self.max_episode_steps is not None and self.max_episode_steps <= 0:
             raise ConfigError("train.max_episode_steps must be > 0 or null (the task's "
                               "episode length)")
