@@ -1,6 +1,7 @@
 """Checkpoints: a run killed with SIGKILL resumes to the same metrics; damage is rejected."""
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -152,3 +153,27 @@ def test_metrics_lost_after_a_checkpoint_are_restored_on_resume(tmp_path):
     assert resumed[: len(full)] == full  # every row from the checkpoint is back
     assert [int(r["episode"]) for r in resumed] == list(range(1, len(resumed) + 1))
     assert len(resumed) > len(full)
+
+
+def test_resume_of_a_run_logged_before_the_fused_updates(tmp_path):
+    # an older run's metrics.csv has time_critics and time_actor instead of time_updates
+    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=150"])
+    Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train()
+    rows = _rows(tmp_path)
+    old_cols = [c for c in rows[0] if c != "time_updates"] + ["time_critics", "time_actor"]
+    for name in ("metrics.csv", "checkpoint/metrics.csv"):
+        with (tmp_path / name).open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=old_cols)
+            w.writeheader()
+            for r in rows:
+                w.writerow({**{k: v for k, v in r.items() if k != "time_updates"},
+                            "time_critics": "1.5", "time_actor": "2.0"})
+    from case_rl.training import checkpoint
+    manifest = json.loads((tmp_path / "checkpoint" / "manifest.json").read_text())
+    manifest["metrics.csv"] = checkpoint._sha256(tmp_path / "checkpoint" / "metrics.csv")
+    (tmp_path / "checkpoint" / "manifest.json").write_text(json.dumps(manifest))
+    cfg2 = cfg.with_overrides(["train.total_steps=300"])
+    Trainer(cfg2, tmp_path, show_progress=False, tensorboard=False).train(resume=True)
+    after = _rows(tmp_path)
+    assert len(after) > len(rows)
+    assert all(float(r["time_updates"]) == 3.5 for r in after[:len(rows)])

@@ -87,3 +87,12 @@ def test_no_recompilation_after_warm_up(tmp_path):
         monitoring.unregister_event_duration_listener(listen)
     assert trainer.episode == 6
     assert lowered == [], f"compiled again after warm-up: {lowered}"
+
+
+def test_decision_follows_a_changed_eps_safe():
+    agent, _ = _agent()
+    obs = np.zeros(6, np.float32)
+    agent.eps_safe = float("inf")
+    assert not bool(agent.act(obs, explore=False)[2].triggered)
+    agent.eps_safe = -float("inf")  # same parameters, another threshold: recompiled
+    assert bool(agent.act(obs, explore=False)[2].triggered)

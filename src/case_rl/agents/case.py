@@ -240,7 +240,7 @@ class CASEAgent:
                 eqx.filter(p.policy, eqx.is_array)))
         self.key = keys[5]
         # configs are static (hashable frozen dataclasses): traced once, never again
-        self._act_cache = self._act_static = self._act = None  # see _act_arrays
+        self._act_cache = self._act_static = self._act = self._act_for = None  # _act_arrays
         self._model_train = eqx.filter_jit(model_train)
         self._model_nll = eqx.filter_jit(model_nll)
         self._critic_step = eqx.filter_jit(critic_step)
@@ -271,16 +271,19 @@ class CASEAgent:
         if self._act_cache is None or self._act_cache[0] is not self.params:
             arrays, static = eqx.partition(self.params, eqx.is_array)
             self._act_cache = (self.params, arrays)
-            if self._act_static is None:
-                self._act_static = static
+            self._act_static = static
+        # the decision is compiled for one (cfg, eps_safe): a change rebuilds it
+        if self._act is None or self._act_for != (self.cfg, self.eps_safe):
+            self._act_for = (self.cfg, self.eps_safe)
+            cfg, eps_safe = self._act_for
 
-                def decide(arrays, obs, key, explore, use_filter):
-                    key, sub = jax.random.split(key)
-                    result, a_t = act_step(eqx.combine(arrays, self._act_static), obs, sub,
-                                           self.cfg, self.eps_safe, explore, use_filter)
-                    return result, a_t, key
+            def decide(arrays, obs, key, explore, use_filter):
+                key, sub = jax.random.split(key)
+                params = eqx.combine(arrays, self._act_static)
+                result, a_t = act_step(params, obs, sub, cfg, eps_safe, explore, use_filter)
+                return result, a_t, key
 
-                self._act = jax.jit(decide, static_argnums=(3, 4))
+            self._act = jax.jit(decide, static_argnums=(3, 4))
         return self._act_cache[1]
 
     def heldout_nll(self, transitions: dict) -> float:

@@ -9,6 +9,18 @@ from pathlib import Path
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 
+def _upgrade(row: dict) -> dict:
+    """A row written before the update pairs were fused: its time_critics + time_actor
+    become time_updates (their sum is what that column measures)."""
+    if "time_updates" not in row and "time_critics" in row and "time_actor" in row:
+        row = dict(row)
+        try:
+            row["time_updates"] = float(row.pop("time_critics")) + float(row.pop("time_actor"))
+        except ValueError:
+            row["time_updates"] = ""
+    return row
+
+
 class RunLogger:
     def __init__(self, out_dir: Path, columns: list[str], cfg, tensorboard: bool,
                  resume_rows: int = 0, wandb: bool = False):
@@ -19,7 +31,8 @@ class RunLogger:
         if resume_rows and path.exists():
             # drop rows written after the checkpoint: a resumed run never duplicates a row
             with path.open() as f:
-                rows = [r for r in csv.DictReader(f) if int(r["episode"]) <= resume_rows]
+                rows = [_upgrade(r) for r in csv.DictReader(f)
+                        if int(r["episode"]) <= resume_rows]
         self._file = path.open("w", newline="")
         self._csv = csv.DictWriter(self._file, fieldnames=columns)
         self._csv.writeheader()

@@ -172,8 +172,8 @@ class Trainer:
                     progress.advance(row)
                     if self.episode % self.cfg.train.checkpoint_every == 0:
                         checkpoint.save(self)
-                    if guard.requested:
-                        raise KeyboardInterrupt
+                    if guard.requested and self.env_steps < self.cfg.train.total_steps:
+                        raise KeyboardInterrupt  # (a run that just finished finishes)
         except KeyboardInterrupt:
             if not guard.forced:  # at an episode boundary: a state a full run also has
                 checkpoint.save(self)
