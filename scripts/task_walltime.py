@@ -27,6 +27,7 @@ from case_rl.config import CASEConfig
 from case_rl.envs import get_spec, make, task_names
 from case_rl.training.replay import ReplayBuffer
 from case_rl.training.trainer import run_episode
+from speed_probe import decision  # same directory: the decision timing of compare_speed.sh
 
 
 def measure(task: str) -> dict:
@@ -48,16 +49,7 @@ def measure(task: str) -> dict:
     agent.update(buffer)  # compile
     out = agent.update(buffer)
     update_s = out["time_model"] + out["time_updates"]
-    forced = CASEAgent(cfg, obs_dim, act_dim, jax.random.PRNGKey(0), -float("inf"),
-                       spec.cost_limit)
-    obs, _ = env.reset(seed=0)
-    forced.act(obs)
-    times = []
-    for _ in range(20):
-        t = time.perf_counter()
-        forced.act(obs)
-        times.append(time.perf_counter() - t)
-    trig_ms = float(np.median(times) * 1e3)
+    trig_ms = decision(cfg, env, obs_dim, act_dim)["triggered_ms"]
     per_k = lambda rate: (1000 * (step_ms + rate * trig_ms) / 1e3  # noqa: E731
                           + 1000 / spec.episode_steps * update_s)
     return {"task": task, "obs": obs_dim, "act": act_dim, "episode": spec.episode_steps,

@@ -142,11 +142,11 @@ def step_size_search(value_and_grad, init_plan, cfg: FilterConfig, low=-1.0, hig
     rollout, and stops as soon as no candidate lowers the objective, after at most
     ``cfg.optimization_steps`` iterations.
 
-    Why: a decision is bound by reading the ensemble's weights once per rollout (batch-1
-    matrix-vector products), so scoring eight candidate plans costs little more than one,
-    and a step size fitted to each state converges in a few iterations where a fixed one
-    needs the paper's 50 (docs/performance.md). The objective never rises: a candidate is
-    taken only when it is lower."""
+    Why: a step size fitted to each state converges in a few iterations where a fixed
+    one needs many; scoring the candidates in one batched rollout shares the weight reads.
+    Measured on quad2d (docs/performance.md) it reaches the lowest objectives, but one
+    batched iteration over 8 plans costs ~3.5 plain steps on this CPU, so it is an option,
+    not the default. The objective never rises: a candidate is taken only when lower."""
     sizes = search_step_sizes(cfg)
     batched = jax.vmap(value_and_grad)
     v0, g0 = value_and_grad(init_plan)
