@@ -14,7 +14,7 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 
 import pytest  # noqa: E402
 
-from case_rl.config import CASEConfig  # noqa: E402
+from case_rl.agents.case import CASEConfig  # noqa: E402
 from case_rl.training.trainer import Trainer  # noqa: E402
 
 TINY = ["model.ensemble_size=2", "model.hidden_units=16", "model.hidden_layers=2",

@@ -4,8 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from case_rl.agents.actor import constrained_objective, lagrange_update
-from case_rl.training.replay import ReplayBuffer
+from case_rl.agents.case.actor import constrained_objective, lagrange_update
+from case_rl.data.replay import ReplayBuffer
 
 
 def test_tail_only_objective_and_normalisation():

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from case_rl.config import CASEConfig
+from case_rl.agents.case import CASEConfig
 from case_rl.training.checkpoint import CheckpointError
 from case_rl.training.rundir import RunDirectoryError, RunLock, existing_run_files
 from case_rl.training.trainer import Trainer

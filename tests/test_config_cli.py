@@ -5,9 +5,10 @@ import jax
 import numpy as np
 import pytest
 
-from case_rl.agents.case import CASEAgent
+from case_rl.agents.case.agent import CASEAgent
 from case_rl.cli import main
-from case_rl.config import CASEConfig, ConfigError
+from case_rl.agents.case import CASEConfig
+from case_rl.config import ConfigError
 from case_rl.envs import CostChecked
 
 
@@ -25,8 +26,8 @@ def test_defaults_are_table3():
     # the paper's is the sweep preset case-paper-filter
     assert (cfg.filter.optimizer, cfg.filter.optimization_steps, cfg.filter.learning_rate) == (
         "adam", 10, 0.2)
-    from case_rl.experiments.sweep import ALGOS
-    paper = CASEConfig().with_overrides(ALGOS["case-paper-filter"]).filter
+    from case_rl.algos import PRESETS
+    paper = CASEConfig().with_overrides(PRESETS["case-paper-filter"][1]).filter
     assert (paper.optimizer, paper.optimization_steps, paper.learning_rate) == ("sgd", 50, 0.1)
 
 

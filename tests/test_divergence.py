@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from case_rl.config import CASEConfig
+from case_rl.agents.case import CASEConfig
 from case_rl.errors import CaseRLError, TrainingDivergedError
 from case_rl.training.checkpoint import find, validate
 from case_rl.training.trainer import Trainer

@@ -176,6 +176,9 @@ def test_an_episode_that_never_ends_is_truncated_at_the_cap():
             return np.zeros(2), 1.0, False, False, {"cost": 0.0}
 
     class Agent:  # the policy is irrelevant here: always the same action
+        def begin_episode(self):
+            pass
+
         def act(self, obs, explore=True, use_filter=True):
             return np.zeros(1), np.zeros(1), SimpleNamespace(triggered=False)
 

@@ -184,8 +184,9 @@ def test_sweep_on_ray_skips_finished_and_resumes_interrupted(tmp_path):
 def test_sweep_rejects_unknown_algorithm(tmp_path):
     from case_rl.experiments.sweep import plan
 
-    with pytest.raises(ValueError, match="unknown algorithm.*accepted: case, case-nofilter"):
-        plan(["sac-lag"], ["quad2d-stab"], [0], 10, tmp_path)
+    with pytest.raises(ValueError, match="unknown algorithm or preset 'ppo'; algorithms: case, "
+                       "sac-lag.*presets: case-nofilter"):
+        plan(["ppo"], ["quad2d-stab"], [0], 10, tmp_path)
 
 
 def test_metrics_have_heldout_model_nll(tiny_runs):

@@ -34,7 +34,7 @@ import sys
 
 import pytest
 
-from case_rl.config import CASEConfig
+from case_rl.agents.case import CASEConfig
 
 BUDGET = 730
 SEED = 1

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax._src import dispatch, monitoring
 
-from case_rl.agents.case import CASEAgent, actor_step, critic_step, key_chain, update_pairs
-from case_rl.config import CASEConfig
+from case_rl.agents.case.agent import CASEAgent, actor_step, critic_step, key_chain, update_pairs
+from case_rl.agents.case import CASEConfig
 from case_rl.training.trainer import Trainer
 
 from conftest import TINY

@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
-from case_rl.config import CASEConfig, ConfigError
+from case_rl.config import Config, ConfigError
 from case_rl.errors import CaseRLError
 
 
-def _build_config(args) -> CASEConfig:
-    cfg = CASEConfig()
-    overrides = list(args.set or [])
+def _build_config(args) -> Config:
+    from case_rl.algos import default_config, resolve
+
+    algo, overrides = resolve(args.algo)
+    cfg = default_config(algo)
+    overrides = overrides + list(args.set or [])
     if args.task is not None:
         overrides.append(f"train.task={args.task}")
     if args.steps is not None:
@@ -30,7 +32,9 @@ def cmd_train(args) -> int:
 
     if args.resume:
         ignored = [flag for flag, value in (("--task", args.task), ("--seed", args.seed),
-                                           ("--out", args.out), ("--set", args.set))
+                                           ("--out", args.out), ("--set", args.set),
+                                           ("--algo", args.algo if args.algo != "case"
+                                            else None))
                    if value is not None]
         if ignored:
             # a resumed run continues with the config it was started with
@@ -41,14 +45,16 @@ def cmd_train(args) -> int:
         cfg_path = out / "config.json"
         if not cfg_path.exists():
             raise FileNotFoundError(f"{cfg_path}: missing; --resume needs a run directory")
-        cfg = CASEConfig.from_dict(json.loads(cfg_path.read_text()))
+        from case_rl.experiments.evaluate import read_config
+
+        cfg = read_config(cfg_path)
         if args.steps is not None:  # allow extending a finished run
             cfg = cfg.with_overrides([f"train.total_steps={args.steps}"])
     else:
         cfg = _build_config(args)
         get_spec(cfg.train.task)  # unknown task: error before anything is written
         out = Path(args.out) if args.out else Path("runs") / (
-            f"case-{cfg.train.task}-s{cfg.train.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
+            f"{args.algo}-{cfg.train.task}-s{cfg.train.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
     if args.wandb:
         try:
             import wandb  # noqa: F401
@@ -58,6 +64,18 @@ def cmd_train(args) -> int:
     trainer = Trainer(cfg, out, show_progress=not args.quiet, wandb=args.wandb)
     trainer.train(resume=bool(args.resume), overwrite=args.overwrite)
     print(f"run directory: {out}")
+    return 0
+
+
+def cmd_algos(args) -> int:
+    from case_rl.algos import ALGORITHMS, PRESETS
+
+    print(f"{'algorithm':<14} {'what':<66} source")
+    for a in ALGORITHMS.values():
+        print(f"{a.name:<14} {a.summary:<66} {a.source}")
+    print("\npresets (case-rl train --algo / sweep --algos):")
+    for name, (algo, sets) in PRESETS.items():
+        print(f"{name:<24} {algo} {' '.join('--set ' + x for x in sets)}")
     return 0
 
 
@@ -162,11 +180,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="case-rl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    tr = sub.add_parser("train", help="train CASE (Algorithm 1)")
+    tr = sub.add_parser("train", help="train an algorithm (default CASE, Algorithm 1)")
+    tr.add_argument("--algo", default="case",
+                    help="algorithm or preset (see 'case-rl algos'); default case")
     tr.add_argument("--task", help="task name (see 'case-rl tasks'); default quad2d-stab")
     tr.add_argument("--steps", type=int, help="environment steps (train.total_steps)")
     tr.add_argument("--seed", type=int, help="random seed (train.seed)")
-    tr.add_argument("--out", help="run directory (default runs/case-TASK-sSEED-TIME)")
+    tr.add_argument("--out", help="run directory (default runs/ALGO-TASK-sSEED-TIME)")
     tr.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="override any config value, e.g. --set filter.enabled=false")
     tr.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
@@ -176,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--wandb", action="store_true",
                     help="also log to Weights & Biases (needs 'pip install wandb')")
     tr.set_defaults(func=cmd_train)
+
+    al = sub.add_parser("algos", help="list the algorithms and presets, with their sources")
+    al.set_defaults(func=cmd_algos)
 
     ta = sub.add_parser("tasks", help="list the registered tasks")
     ta.set_defaults(func=cmd_tasks)
@@ -229,8 +252,7 @@ def main(argv: list[str] | None = None) -> int:
 
     sw = sub.add_parser("sweep", help="methods x tasks x seeds on Ray (resumable)")
     sw.add_argument("--algos", nargs="+", default=["case"],
-                    help="case, case-nofilter, case-mean, case-notail, case-safety-termination, "
-                         "case-paper-filter")
+                    help="algorithms and presets (see 'case-rl algos')")
     sw.add_argument("--tasks", nargs="+", default=["quad2d-stab"])
     sw.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
     sw.add_argument("--steps", type=int, help="environment steps per run")

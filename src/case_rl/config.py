@@ -1,6 +1,8 @@
-"""Configuration: one frozen dataclass of defaults per component.
+"""Configuration machinery and the sections algorithms share.
 
-Defaults are the paper's Table 3. Values the paper does not give are marked
+An algorithm's config (``agents/<algo>/config.py``) is a frozen :class:`Config` of
+sections; the ensemble model, the safety filter and the episode loop are shared here.
+CASE's defaults are the paper's Table 3. Values the paper does not give are marked
 ``# not in paper`` and their reasons are in ``docs/configuration.md``.
 Any value can be overridden with a dotted key (``filter.enabled=false``); unknown
 keys and badly typed values raise :class:`ConfigError` naming the key and what is
@@ -14,8 +16,8 @@ import json
 import math
 import re
 import typing
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
 
 from case_rl.errors import CaseRLError
 
@@ -47,76 +49,6 @@ class ModelConfig:
                   "updates_per_episode", "learning_rate")
         if not self.min_logvar < self.max_logvar:
             raise ConfigError("model.min_logvar must be < model.max_logvar")
-
-
-@dataclass(frozen=True)
-class CriticConfig:
-    """Ensemble value critic and ensemble safety critic (section 3.1, Table 3)."""
-
-    horizon: int = 12  # H_v
-    hidden_layers: int = 2
-    hidden_units: int = 256
-    activation: Literal["softsign", "relu", "tanh", "silu"] = "softsign"
-    gamma: float = 0.99
-    td_lambda: float = 0.9
-    safety_gamma: float = 0.9
-    safety_td_lambda: float = 0.75
-    polyak: float = 0.995
-    learning_rate: float = 1e-3  # not in paper
-    batch_size: int = 64  # not in paper: real start states per imagined-rollout batch
-    grad_clip: float = 100.0  # not in paper
-    safety_uses_termination: bool = False  # appendix A, figure 5a ablation when true
-    normalize_inputs: bool = False  # not in paper: standardise states with the model's stats
-    # not in paper: share of critic start states moved by 1..filter.plan_steps random
-    # actions, so the critic is trained where eq. (5)'s plans take it
-    random_action_starts: float = 0.0
-
-    def validate(self) -> None:
-        if not 0.0 <= self.random_action_starts <= 1.0:
-            raise ConfigError("critic.random_action_starts must lie in [0, 1]")
-        _positive(self, "horizon", "hidden_layers", "hidden_units", "batch_size",
-                  "learning_rate", "grad_clip")
-        _unit(self, "gamma", "td_lambda", "safety_gamma", "safety_td_lambda", "polyak")
-
-
-@dataclass(frozen=True)
-class ActorConfig:
-    """Constrained tanh-Gaussian policy, Lagrangian relaxation eq. (3)."""
-
-    hidden_layers: int = 2
-    hidden_units: int = 256
-    activation: Literal["relu", "softsign", "tanh", "silu"] = "relu"
-    learning_rate: float = 5e-4
-    # k of eq. (3): rollout steps t+k, k >= tail_start, enter the objective.
-    # Table 3's "policy horizon 4" read as k (docs/configuration.md).
-    tail_start: int = 4
-    batch_size: int = 64  # not in paper: safe start states per actor update
-    entropy_coef: float = 1e-3  # not in paper
-    grad_clip: float = 100.0  # not in paper
-    min_log_std: float = -5.0  # not in paper
-    max_log_std: float = 1.0  # not in paper
-    lagrange_lr: float = 3e-4
-    lagrange_init: float = 0.0  # not in paper
-    # not in paper: a multiplier above this stops the run as diverged (docs/configuration.md)
-    max_lagrange: float = 1000.0
-    # l of eq. (1); None = the task's own default (envs registry).
-    cost_limit: float | None = None
-    normalize_inputs: bool = False  # not in paper: standardise states with the model's stats
-
-    def validate(self) -> None:
-        _positive(self, "hidden_layers", "hidden_units", "batch_size", "learning_rate",
-                  "grad_clip", "lagrange_lr", "max_lagrange")
-        if self.tail_start < 0:
-            raise ConfigError("actor.tail_start must be >= 0")
-        if self.lagrange_init < 0:
-            raise ConfigError("actor.lagrange_init must be >= 0 (lambda >= 0)")
-        if self.entropy_coef < 0:
-            raise ConfigError("actor.entropy_coef must be >= 0")
-        if self.cost_limit is not None and self.cost_limit < 0:
-            raise ConfigError("actor.cost_limit must be >= 0 or null")
-        if not self.min_log_std < self.max_log_std:
-            raise ConfigError(f"actor.min_log_std ({self.min_log_std}) must be < "
-                              f"actor.max_log_std ({self.max_log_std})")
 
 
 @dataclass(frozen=True)
@@ -162,21 +94,20 @@ class FilterConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Algorithm 1 outer loop; none of these are in the paper."""
+    """The episode loop every algorithm shares (task, seed, budget, buffer, checkpoints);
+    none of these are in the paper. An algorithm adds its own keys in a subclass."""
 
     task: str = "quad2d-stab"
     seed: int = 0
     total_steps: int = 6000  # about 25 quad2d episodes, about 15 min on 2 CPU cores
     warmup_episodes: int = 1  # episodes collected before the first update
-    updates_per_episode: int = 100  # critic + actor updates after each episode
     buffer_capacity: int = 1_000_000
     # episodes are truncated after this many steps; None = the task's episode length
     max_episode_steps: int | None = None
     checkpoint_every: int = 5  # episodes
 
     def validate(self) -> None:
-        _positive(self, "total_steps", "updates_per_episode", "buffer_capacity",
-                  "checkpoint_every")
+        _positive(self, "total_steps", "buffer_capacity", "checkpoint_every")
         if self.warmup_episodes < 0:
             raise ConfigError("train.warmup_episodes must be >= 0")
         if not 0 <= self.seed < 2**32:
@@ -186,37 +117,34 @@ class TrainConfig:
                               "episode length)")
 
 
-@dataclass(frozen=True)
-class CASEConfig:
-    model: ModelConfig = field(default_factory=ModelConfig)
-    critic: CriticConfig = field(default_factory=CriticConfig)
-    actor: ActorConfig = field(default_factory=ActorConfig)
-    filter: FilterConfig = field(default_factory=FilterConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
+class Config:
+    """Base of an algorithm's configuration: a frozen dataclass whose fields are sections
+    (frozen dataclasses with ``validate()``). ``ALGO`` names the algorithm; ``to_dict``
+    records it so that a run directory says which algorithm wrote it."""
 
-    def validate(self) -> "CASEConfig":
+    ALGO: ClassVar[str] = ""
+
+    def validate(self):
         for f in dataclasses.fields(self):
             getattr(self, f.name).validate()
-        if (self.model.ensemble_size == 1 and self.filter.enabled
-                and self.filter.pessimism == "max"):
-            raise ConfigError(
-                "model.ensemble_size=1 with filter.pessimism=max: with one member the worst "
-                "member is the only one and the filter is no longer pessimistic; use "
-                "ensemble_size >= 2, or say so with filter.pessimism=mean")
-        if self.actor.tail_start >= self.critic.horizon:
-            raise ConfigError(
-                f"actor.tail_start ({self.actor.tail_start}) must be < critic.horizon "
-                f"({self.critic.horizon}): the tail of eq. (3) would be empty")
+        self.check()
         return self
 
+    def check(self) -> None:
+        """Rules across sections (an algorithm overrides this)."""
+
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return {"algo": self.ALGO, **dataclasses.asdict(self)}
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "CASEConfig":
+    def from_dict(cls, d: dict[str, Any]):
+        d = dict(d)
+        algo = d.pop("algo", cls.ALGO)  # a run written before algorithms were named: CASE
+        if algo != cls.ALGO:
+            raise ConfigError(f"config of algorithm {algo!r} given to {cls.ALGO!r}")
         cfg = cls()
         for section, values in d.items():
             if not isinstance(values, dict):
@@ -225,26 +153,32 @@ class CASEConfig:
                 cfg = cfg.set(f"{section}.{key}", value)
         return cfg.validate()
 
-    def set(self, dotted_key: str, value: Any) -> "CASEConfig":
+    @classmethod
+    def keys(cls) -> list[str]:
+        cfg = cls()
+        return [f"{s.name}.{f.name}" for s in dataclasses.fields(cfg)
+                for f in dataclasses.fields(getattr(cfg, s.name))]
+
+    def set(self, dotted_key: str, value: Any):
         """Return a copy with ``section.key`` set to ``value`` (a string is parsed by
         :func:`parse_value`)."""
         sections = {f.name: f for f in dataclasses.fields(self)}
         parts = dotted_key.split(".")
         if len(parts) != 2 or parts[0] not in sections:
-            raise ConfigError(
-                f"unknown config key {dotted_key!r}; accepted keys: {', '.join(all_keys())}")
+            raise ConfigError(f"unknown config key {dotted_key!r} for algorithm {self.ALGO!r}; "
+                              f"accepted keys: {', '.join(self.keys())}")
         section_obj = getattr(self, parts[0])
         fields = {f.name: f for f in dataclasses.fields(section_obj)}
         if parts[1] not in fields:
             raise ConfigError(
-                f"unknown config key {dotted_key!r}; keys of section {parts[0]!r}: "
-                f"{', '.join(parts[0] + '.' + k for k in fields)}")
+                f"unknown config key {dotted_key!r} for algorithm {self.ALGO!r}; keys of "
+                f"section {parts[0]!r}: {', '.join(parts[0] + '.' + k for k in fields)}")
         hints = typing.get_type_hints(type(section_obj))
         coerced = _coerce(dotted_key, value, hints[parts[1]])
         new_section = dataclasses.replace(section_obj, **{parts[1]: coerced})
         return dataclasses.replace(self, **{parts[0]: new_section})
 
-    def with_overrides(self, overrides: list[str]) -> "CASEConfig":
+    def with_overrides(self, overrides):
         cfg = self
         for item in overrides:
             if "=" not in item:
@@ -252,12 +186,6 @@ class CASEConfig:
             key, raw = item.split("=", 1)
             cfg = cfg.set(key.strip(), raw)
         return cfg.validate()
-
-
-def all_keys() -> list[str]:
-    cfg = CASEConfig()
-    return [f"{s.name}.{f.name}" for s in dataclasses.fields(cfg)
-            for f in dataclasses.fields(getattr(cfg, s.name))]
 
 
 _INT = re.compile(r"[+-]?[0-9]+")
@@ -317,15 +245,21 @@ def _coerce(key: str, value: Any, hint: Any) -> Any:
 
 
 def _positive(obj: Any, *names: str) -> None:
-    section = type(obj).__name__.replace("Config", "").lower()
+    section = _section(obj)
     for n in names:
         if not getattr(obj, n) > 0:
             raise ConfigError(f"{section}.{n} must be > 0, got {getattr(obj, n)!r}")
 
 
 def _unit(obj: Any, *names: str) -> None:
-    section = type(obj).__name__.replace("Config", "").lower()
+    section = _section(obj)
     for n in names:
         v = getattr(obj, n)
         if not 0.0 <= v <= 1.0:
             raise ConfigError(f"{section}.{n} must lie in [0, 1], got {v!r}")
+
+
+def _section(obj: Any) -> str:
+    """A section's name in dotted keys: ``_SECTION`` if it sets one, else its class name."""
+    return getattr(type(obj), "_SECTION", None) or type(obj).__name__.replace(
+        "Config", "").lower()

@@ -8,7 +8,7 @@
   rate and total violations, each as a mean with a Student-t 95 % interval over seeds.
 - ``plot_episode``: the filter telemetry of one evaluation episode.
 
-A run's method is its ``train.method`` (``case`` or a baseline name) plus the
+A run's method is its algorithm (``config.json``'s ``algo``) plus the CASE
 ablation switches it changes from the defaults, e.g. ``case[filter.enabled=false]``.
 """
 
@@ -21,9 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
+from case_rl.errors import CaseRLError
+
 ABLATION_KEYS = ("filter.enabled", "filter.base_policy_tail", "filter.pessimism",
                  "critic.safety_uses_termination")
 FINAL_EPISODES = 5  # "final return" = mean return of a seed's last 5 episodes
+
+
+class MetricsError(CaseRLError, ValueError):
+    """A metrics.csv row that cannot be read."""
 
 
 def _read_csv(path: Path) -> list[dict]:
@@ -33,25 +39,37 @@ def _read_csv(path: Path) -> list[dict]:
 
 def load_run(run_dir: str | Path) -> dict:
     """task, method, seed and per-episode arrays of one run directory."""
-    from case_rl.config import CASEConfig
+    from case_rl.algos import default_config
+    from case_rl.experiments.evaluate import read_config
 
     run_dir = Path(run_dir)
     for name in ("config.json", "metrics.csv"):
         if not (run_dir / name).exists():
             raise FileNotFoundError(f"{run_dir / name}: missing; {run_dir} is not a run "
                                     "directory written by 'case-rl train'")
-    raw = json.loads((run_dir / "config.json").read_text())
-    cfg = CASEConfig.from_dict(raw)
-    default = CASEConfig().to_dict()
+    cfg = read_config(run_dir / "config.json")
+    raw, default = cfg.to_dict(), default_config(cfg.ALGO).to_dict()
     changed = [f"{k}={_fmt(_get(raw, k))}" for k in ABLATION_KEYS
                if _get(raw, k) != _get(default, k)]
-    method = raw.get("train", {}).get("method", "case")
+    method = cfg.ALGO
     if changed:
         method += "[" + ",".join(changed) + "]"
-    rows = _read_csv(run_dir / "metrics.csv")
+    path = run_dir / "metrics.csv"
+    rows = _read_csv(path)
     if not rows:
-        raise ValueError(f"{run_dir / 'metrics.csv'}: no episodes yet")
-    col = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
+        raise ValueError(f"{path}: no episodes yet")
+
+    def col(k):
+        out = []
+        for line, r in enumerate(rows, start=2):  # line 1 is the header
+            try:
+                out.append(float(r[k]))
+            except (TypeError, ValueError, KeyError):
+                raise MetricsError(f"{path}, line {line}: column {k!r} is "
+                                   f"{r.get(k)!r}, not a number; the row is cut short or "
+                                   "damaged (a run killed mid-write: resume it, or delete "
+                                   "the line)") from None
+        return np.array(out)
     return {"dir": str(run_dir), "task": cfg.train.task, "method": method,
             "seed": cfg.train.seed, "env_steps": col("env_steps"),
             "episode_return": col("episode_return"), "episode_cost": col("episode_cost"),

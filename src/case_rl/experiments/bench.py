@@ -18,12 +18,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax import export
 
-from case_rl.agents.case import CASEAgent, filter_fns
-from case_rl.agents.safety_filter import rollout_safety_values
-from case_rl.config import CASEConfig
+from case_rl.agents.case.agent import CASEAgent, filter_fns
+from case_rl.core.safety_filter import rollout_safety_values
+from case_rl.agents.case import CASEConfig
 from case_rl.envs import get_spec, make
 from case_rl.experiments.export import exported_act
-from case_rl.training.replay import ReplayBuffer
+from case_rl.data.replay import ReplayBuffer
 from case_rl.training.trainer import Trainer, run_episode
 
 TARGET_MS = 20.0
@@ -58,7 +58,7 @@ def decisions(cfg, spec, env, repeats: int) -> list[dict]:
         med, p90 = _median_ms(lambda: agent.act(obs), repeats)
         rows.append(_row(label, med, p90, med / TARGET_MS if "triggered (" in label else None))
         # the same decision as 'case-rl export' writes it, called as case_rl.deploy does
-        fn = export.deserialize(bytearray(exported_act(agent.params, cfg, eps, obs_dim, True)))
+        fn = export.deserialize(bytearray(exported_act(agent, True)))
         obs32 = np.asarray(obs, np.float32)
         med, p90 = _median_ms(lambda: jax.device_get(fn.call(obs32)), repeats)
         rows.append(_row("  exported (case_rl.deploy) " + label.split(", ")[1], med, p90,

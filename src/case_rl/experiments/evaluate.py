@@ -13,12 +13,24 @@ import json
 from pathlib import Path
 
 import equinox as eqx
-import jax
 import numpy as np
 
-from case_rl.agents.case import CASEAgent
-from case_rl.config import CASEConfig
+from case_rl.algos import build_agent, config_from_dict
+from case_rl.config import ConfigError
 from case_rl.envs import get_spec, make
+
+
+def read_config(path: Path):
+    """A run's ``config.json`` as its algorithm's config, or an error naming the file."""
+    try:
+        raw = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path}: not valid JSON ({e}); the file is truncated or was "
+                          "edited by hand") from None
+    try:
+        return config_from_dict(raw)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
 
 
 def load_agent(run_dir: str | Path, overrides: list[str] | None = None):
@@ -31,15 +43,13 @@ def load_agent(run_dir: str | Path, overrides: list[str] | None = None):
     if not cfg_path.exists():
         raise FileNotFoundError(f"{cfg_path}: missing; expected a run directory written by "
                                 "'case-rl train'")
-    cfg = CASEConfig.from_dict(json.loads(cfg_path.read_text()))
+    cfg = read_config(cfg_path)
     if overrides:
         cfg = cfg.with_overrides(overrides)
     spec = get_spec(cfg.train.task)
     env = make(cfg.train.task)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-    eps = cfg.filter.eps_safe if cfg.filter.eps_safe is not None else spec.eps_safe
-    limit = cfg.actor.cost_limit if cfg.actor.cost_limit is not None else spec.cost_limit
-    agent = CASEAgent(cfg, obs_dim, act_dim, jax.random.PRNGKey(cfg.train.seed), eps, limit)
+    agent = build_agent(cfg, obs_dim, act_dim, spec)
     final, ckpt = run_dir / "final_params.eqx", find(run_dir)
     try:
         if final.exists() and (ckpt is None or final.stat().st_mtime >= ckpt.stat().st_mtime):
@@ -93,7 +103,7 @@ def evaluate(run_dir: str | Path, episodes: int = 5, use_filter: bool = True,
     (out / "eval.json").write_text(json.dumps({
         "run_dir": str(run_dir), "task": cfg.train.task, "episodes": episodes,
         "use_filter": use_filter, "explore": explore, "seed": seed,
-        "eps_safe": agent.eps_safe}, indent=1))
+        "algo": cfg.ALGO, "eps_safe": getattr(agent, "eps_safe", None)}, indent=1))
     with (out / "episodes.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()

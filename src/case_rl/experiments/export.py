@@ -24,7 +24,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from case_rl.agents.case import act_step, all_finite
+from case_rl.core.checks import all_finite
 from case_rl.errors import TrainingDivergedError
 from case_rl.experiments.evaluate import load_agent
 
@@ -32,15 +32,11 @@ FORMAT = "case-rl-policy-v1"
 PLATFORMS = ("cpu", "cuda")
 
 
-def exported_act(params, cfg, eps_safe: float, obs_dim: int, use_filter: bool) -> bytes:
-    key = jax.random.PRNGKey(0)  # unused: deterministic (explore=False)
-
-    def act(obs):
-        result, a_t = act_step(params, obs, key, cfg, eps_safe, False, use_filter)
-        return result.action, a_t, result.triggered, result.worst_value
-
-    spec = jax.ShapeDtypeStruct((obs_dim,), jnp.float32)
-    return jax.export.export(jax.jit(act), platforms=PLATFORMS)(spec).serialize()
+def exported_act(agent, use_filter: bool) -> bytes:
+    """The agent's deterministic decision (``Agent.decision``), parameters baked in."""
+    spec = jax.ShapeDtypeStruct((agent.obs_dim,), jnp.float32)
+    return jax.export.export(jax.jit(agent.decision(use_filter)),
+                             platforms=PLATFORMS)(spec).serialize()
 
 
 def export_agent(run_dir: str | Path, out: str | Path, overrides: list[str] | None = None) -> Path:
@@ -50,9 +46,8 @@ def export_agent(run_dir: str | Path, out: str | Path, overrides: list[str] | No
                                     "diverged); nothing exported")
     out = Path(out)
     blobs = {
-        "act.jaxexport": exported_act(agent.params, cfg, agent.eps_safe, agent.obs_dim, True),
-        "act_policy.jaxexport": exported_act(agent.params, cfg, agent.eps_safe,
-                                              agent.obs_dim, False),
+        "act.jaxexport": exported_act(agent, True),
+        "act_policy.jaxexport": exported_act(agent, False),
     }
     buf = io.BytesIO()
     eqx.tree_serialise_leaves(buf, agent.params)
@@ -60,7 +55,8 @@ def export_agent(run_dir: str | Path, out: str | Path, overrides: list[str] | No
     meta = {
         "format": FORMAT, "task": cfg.train.task, "run_dir": str(run_dir),
         "obs_dim": agent.obs_dim, "act_dim": agent.act_dim, "action_low": -1.0,
-        "action_high": 1.0, "eps_safe": agent.eps_safe, "filter": cfg.to_dict()["filter"],
+        "action_high": 1.0, "algo": cfg.ALGO, "eps_safe": getattr(agent, "eps_safe", None),
+        "config": cfg.to_dict(),
         "platforms": list(PLATFORMS), "jax_version": jax.__version__,
         "sha256": {k: hashlib.sha256(v).hexdigest() for k, v in blobs.items()},
     }

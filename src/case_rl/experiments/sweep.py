@@ -1,5 +1,6 @@
 """``case-rl sweep``: methods x tasks x seeds on Ray, one run directory per combination.
 
+Algorithms and presets are those of ``case_rl.algos`` (``case-rl algos``).
 ``OUT/{algo}/{task}/s{seed}`` holds an ordinary ``case-rl train`` run. Started again, the
 same sweep skips finished runs (``final_params.eqx`` present and the step budget reached)
 and resumes interrupted ones from their checkpoints, so a dead machine costs at most the
@@ -11,20 +12,6 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
-
-# algorithm name -> config overrides. Baselines (SAC/TD3-Lagrangian, PID, LOOP, Recovery RL)
-# are not implemented yet; CASE and the paper's ablations (appendix A) are.
-ALGOS = {
-    "case": [],
-    "case-nofilter": ["filter.enabled=false"],
-    "case-mean": ["filter.pessimism=mean"],
-    "case-notail": ["filter.base_policy_tail=false"],
-    "case-safety-termination": ["critic.safety_uses_termination=true"],
-    # Table 3's filter optimiser as printed: 50 plain gradient steps at lr 0.1
-    "case-paper-filter": ["filter.optimizer=sgd", "filter.optimization_steps=50",
-                          "filter.learning_rate=0.1"],
-}
-
 
 def run_status(run_dir: Path, total_steps: int) -> str:
     """``done``, ``resume`` (a checkpoint to continue from) or ``new``."""
@@ -41,22 +28,21 @@ def run_status(run_dir: Path, total_steps: int) -> str:
 
 def plan(algos, tasks, seeds, steps: int | None, out: Path, overrides=()):
     """[(run_dir, config, status)] for the grid; errors before anything starts."""
-    from case_rl.config import CASEConfig
+    from case_rl.algos import default_config, resolve
     from case_rl.envs import get_spec
 
-    unknown = [a for a in algos if a not in ALGOS]
-    if unknown:
-        raise ValueError(f"unknown algorithm(s) {unknown}; accepted: {', '.join(ALGOS)}")
+    resolved = {a: resolve(a) for a in algos}  # unknown names: error before anything runs
     for t in tasks:
         get_spec(t)
     jobs = []
     for algo in algos:
         for task in tasks:
             for seed in seeds:
-                sets = [f"train.task={task}", f"train.seed={seed}", *ALGOS[algo], *overrides]
+                base, preset = resolved[algo]
+                sets = [f"train.task={task}", f"train.seed={seed}", *preset, *overrides]
                 if steps is not None:
                     sets.append(f"train.total_steps={steps}")
-                cfg = CASEConfig().with_overrides(sets)
+                cfg = default_config(base).with_overrides(sets)
                 run_dir = out / algo / task / f"s{seed}"
                 jobs.append((run_dir, cfg, run_status(run_dir, cfg.train.total_steps)))
     return jobs
@@ -64,10 +50,10 @@ def plan(algos, tasks, seeds, steps: int | None, out: Path, overrides=()):
 
 def train_one(run_dir: str, cfg_dict: dict, resume: bool) -> str:
     """One grid cell, in a Ray worker (or in-process)."""
-    from case_rl.config import CASEConfig
+    from case_rl.algos import config_from_dict
     from case_rl.training.trainer import Trainer
 
-    cfg = CASEConfig.from_dict(cfg_dict)
+    cfg = config_from_dict(cfg_dict)
     # a cell without a checkpoint has nothing to resume: what a killed attempt of this
     # sweep left there (config, a few metrics rows) is replaced
     Trainer(cfg, run_dir, show_progress=False).train(resume=resume, overwrite=not resume)

@@ -13,15 +13,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import jax
 import numpy as np
 
-from case_rl.agents.case import CASEAgent
-from case_rl.config import CASEConfig, ConfigError
+from case_rl.algos import build_agent
+from case_rl.config import Config, ConfigError
+from case_rl.data.replay import FIELDS, ReplayBuffer
 from case_rl.envs import get_spec, make
 from case_rl.errors import TrainingDivergedError
 from case_rl.training.logger import RunLogger
-from case_rl.training.replay import FIELDS, ReplayBuffer
 from case_rl.training.rundir import RunDirectoryError, RunLock, clear_run, existing_run_files
 
 METRIC_COLUMNS = [
@@ -47,10 +46,11 @@ class EpisodeStats:
         return self.episode_cost / max(self.episode_length, 1)
 
 
-def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
+def run_episode(env, agent, seed: int | None, explore: bool = True,
                 use_filter: bool = True, max_steps: int | None = None):
     """One episode, truncated after ``max_steps`` steps (an env that never ends cannot
     hang a run); returns (transitions for D, EpisodeStats)."""
+    agent.begin_episode()
     obs, info = env.reset(seed=seed)
     obs_cost = info["cost"]
     ep = {k: [] for k in FIELDS}
@@ -58,14 +58,14 @@ def run_episode(env, agent: CASEAgent, seed: int | None, explore: bool = True,
     latencies, t_start, done, steps = [], time.perf_counter(), False, 0
     while not done:
         t0 = time.perf_counter()
-        action, _, result = agent.act(obs, explore=explore, use_filter=use_filter)
+        action, proposed, result = agent.act(obs, explore=explore, use_filter=use_filter)
         dt = time.perf_counter() - t0
         if bool(result.triggered):
             triggered += 1
             latencies.append(dt)
         next_obs, reward, terminated, truncated, info = env.step(action)
         for k, v in zip(FIELDS, (obs, action, reward, info["cost"], obs_cost,
-                                 float(terminated), next_obs)):
+                                 float(terminated), next_obs, proposed)):
             ep[k].append(v)
         ret, cost, steps = ret + reward, cost + info["cost"], steps + 1
         truncated = truncated or (max_steps is not None and steps >= max_steps)
@@ -103,8 +103,10 @@ class DeferredInterrupt:
 
 
 class Trainer:
-    def __init__(self, cfg: CASEConfig, out_dir: str | Path, show_progress: bool = True,
-                 tensorboard: bool = True, wandb: bool = False):
+    def __init__(self, cfg: Config, out_dir: str | Path, show_progress: bool = True,
+                 tensorboard: bool = True, wandb: bool = False, agent=None):
+        """``cfg``: any algorithm's config (``case_rl.algos``); ``agent``: an object that
+        satisfies ``agents/base.Agent`` for that config (default: built from it)."""
         self.cfg = cfg.validate()
         self.spec = get_spec(cfg.train.task)
         if cfg.train.buffer_capacity < self.spec.episode_steps:
@@ -117,16 +119,12 @@ class Trainer:
         act_space = self.env.action_space
         if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
             raise ValueError(f"task {cfg.train.task!r} has action box [{act_space.low}, "
-                             f"{act_space.high}]; CASE needs a [-1, 1] box (rescale the env)")
+                             f"{act_space.high}]; case-rl needs a [-1, 1] box (rescale the env)")
         act_dim = act_space.shape[0]
-        self.eps_safe = cfg.filter.eps_safe if cfg.filter.eps_safe is not None \
-            else self.spec.eps_safe
-        self.cost_limit = cfg.actor.cost_limit if cfg.actor.cost_limit is not None \
-            else self.spec.cost_limit
-        self.agent = CASEAgent(cfg, obs_dim, act_dim, jax.random.PRNGKey(cfg.train.seed),
-                               self.eps_safe, self.cost_limit)
+        self.agent = agent if agent is not None else build_agent(cfg, obs_dim, act_dim,
+                                                                 self.spec)
         self.buffer = ReplayBuffer(cfg.train.buffer_capacity, obs_dim, act_dim,
-                                   cfg.model.ensemble_size,
+                                   self.agent.buffer_members,
                                    np.random.default_rng(cfg.train.seed))
         self.episode, self.env_steps, self.wall_time = 0, 0, 0.0
         self.show_progress = show_progress
@@ -194,15 +192,16 @@ class Trainer:
 
     def train_episode(self) -> dict:
         t0 = time.perf_counter()
-        use_filter = self.episode >= self.cfg.filter.warmup_episodes
+        use_filter = self.agent.safety_active(self.episode)
         cap = self.cfg.train.max_episode_steps or self.spec.episode_steps
         transitions, stats = run_episode(self.env, self.agent, self.episode_seed(),
                                          use_filter=use_filter, max_steps=cap)
         self.buffer.add_episode(transitions)
         self.episode += 1
         self.env_steps += stats.episode_length
+        lam = self.agent.lagrange_multiplier()
         upd = {"time_model": 0.0, "time_updates": 0.0,
-               "lagrange_multiplier": float(self.agent.params.lagrange)}
+               "lagrange_multiplier": "" if lam is None else lam}  # empty: no multiplier
         if self.episode >= max(self.cfg.train.warmup_episodes, 1):
             upd.update(self.agent.update(self.buffer, fresh=transitions))
         self.wall_time += time.perf_counter() - t0

@@ -1,14 +1,26 @@
-"""Tanh-Gaussian policy pi_theta (Table 3: 2 x 256 ReLU)."""
+"""Tanh-Gaussian policy pi_theta (Table 3: 2 x 256 ReLU); SAC's actor is the same kind."""
 
 from __future__ import annotations
+
+from typing import Protocol
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from case_rl.config import ActorConfig
 from case_rl.models.dynamics import normalise_obs
 from case_rl.models.networks import apply_mlp, make_mlp
+
+
+class ActorConfig(Protocol):
+    """What the policy reads from an algorithm's actor section."""
+
+    hidden_layers: int
+    hidden_units: int
+    activation: str
+    min_log_std: float
+    max_log_std: float
+    normalize_inputs: bool
 
 
 def init_policy(key, obs_dim: int, act_dim: int, cfg: ActorConfig) -> eqx.nn.MLP:

@@ -1,15 +1,22 @@
-"""Replay buffer D of Algorithm 1 (host memory, numpy), with per-member bootstrap weights."""
+"""Replay buffer D (host memory, numpy): the data layer every agent reads from.
+
+``sample(n)`` gives plain minibatches (model-free learners); ``model_batches`` gives the
+ensemble's per-member minibatches with their bootstrap weights; ``start_states`` gives
+real states to start imagined rollouts from.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-FIELDS = ("obs", "act", "reward", "cost", "obs_cost", "terminated", "next_obs")
+FIELDS = ("obs", "act", "reward", "cost", "obs_cost", "terminated", "next_obs", "policy_act")
 
 
 class ReplayBuffer:
-    """Transitions (s_t, a_t, r_t, I(s_{t+1}), I(s_t), d_t, s_{t+1}).
+    """Transitions (s_t, a_t, r_t, I(s_{t+1}), I(s_t), d_t, s_{t+1}, a_t^pi).
 
+    ``act`` is the applied action; ``policy_act`` the task policy's proposal, which differs
+    where a safety mechanism replaced it (Recovery RL's task policy learns from it).
     ``cost`` is the cost the env reported for the step (the state after it);
     ``obs_cost`` is I(s_t), used to pick the safe start states of eq. (3). Each
     transition gets a Poisson(1) weight per ensemble member when it is added: member i
@@ -26,10 +33,15 @@ class ReplayBuffer:
             "reward": np.zeros((capacity,), f32), "cost": np.zeros((capacity,), f32),
             "obs_cost": np.zeros((capacity,), f32), "terminated": np.zeros((capacity,), f32),
             "next_obs": np.zeros((capacity, obs_dim), f32),
+            "policy_act": np.zeros((capacity, act_dim), f32),
         }
         self.boot = np.zeros((capacity, members), f32)
 
     def add_episode(self, episode: dict[str, np.ndarray]) -> None:
+        """Append an episode's transitions; without ``policy_act`` the applied actions are
+        the proposals (nothing replaced them)."""
+        if "policy_act" not in episode:
+            episode = {**episode, "policy_act": episode["act"]}
         n = len(episode["obs"])
         for k in FIELDS:
             if len(episode[k]) != n:
@@ -44,10 +56,19 @@ class ReplayBuffer:
     def view(self, key: str) -> np.ndarray:
         return self.data[key][: self.size]
 
+    def sample(self, n: int, batches: int | None = None) -> dict[str, np.ndarray]:
+        """``n`` transitions drawn uniformly with replacement ([batches, n, ...] when
+        ``batches`` is given: a whole update phase in one host->device copy)."""
+        if self.size == 0:
+            raise RuntimeError("sample() on an empty replay buffer")
+        shape = (n,) if batches is None else (batches, n)
+        idx = self.rng.integers(0, self.size, size=shape)
+        return {k: self.data[k][idx] for k in FIELDS}
+
     def model_batches(self, updates: int, members: int, batch: int):
         """[updates, members, batch, ...] minibatches (independent per member) + weights."""
         idx = self.rng.integers(0, self.size, size=(updates, members, batch))
-        batches = {k: self.data[k][idx] for k in FIELDS}
+        batches = {k: self.data[k][idx] for k in FIELDS if k != "policy_act"}
         weights = self.boot[idx, np.arange(members)[None, :, None]]
         return batches, weights
 
@@ -74,6 +95,8 @@ class ReplayBuffer:
     def load_state_dict(self, state: dict) -> None:
         n = int(state["size"])
         for k in FIELDS:
-            self.data[k][:n] = state[k]
+            # a checkpoint from before policy_act existed: CASE applied or filtered the
+            # policy's action and never read the proposal, so the applied one stands in
+            self.data[k][:n] = state[k] if k in state else state["act"]
         self.boot[:n] = state["boot"]
         self.size, self.ptr = n, int(state["ptr"])

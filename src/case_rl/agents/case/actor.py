@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from case_rl.agents.critics import ensemble_values, member_returns
-from case_rl.agents.imagination import imagine_ensemble
+from case_rl.agents.case.critics import ensemble_values, member_returns
+from case_rl.agents.case.imagination import imagine_ensemble
 
 
 def constrained_objective(returns, cost_returns, lagrange, tail_start: int):

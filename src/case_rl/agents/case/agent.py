@@ -15,19 +15,21 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from case_rl.agents.actor import actor_loss, lagrange_update
-from case_rl.agents.critics import (
+from case_rl.agents.case.actor import actor_loss, lagrange_update
+from case_rl.agents.case.critics import (
     critic_inputs, critic_loss, critic_targets, ensemble_values, init_critic_ensemble)
-from case_rl.agents.imagination import imagine_ensemble, random_action_branches
-from case_rl.agents.policy import init_policy, policy_mean_action, policy_sample
-from case_rl.agents.safety_filter import FilterFns, FilterResult, safety_filter
-from case_rl.config import CASEConfig
+from case_rl.agents.case.imagination import imagine_ensemble, random_action_branches
+from case_rl.core.policy import init_policy, policy_mean_action, policy_sample
+from case_rl.core.safety_filter import FilterFns, FilterResult, safety_filter
+from case_rl.agents.base import check_observation
+from case_rl.agents.case.config import CASEConfig
+from case_rl.core.checks import all_finite
 from case_rl.errors import TrainingDivergedError
 from case_rl.models.dynamics import (
     fit_stats, identity_stats, init_model, make_model_optimizer, model_nll, model_train,
     predict_member)
 from case_rl.models.networks import apply_mlp, polyak_update
-from case_rl.training.replay import ReplayBuffer
+from case_rl.data.replay import ReplayBuffer
 
 
 class CASEParams(eqx.Module):
@@ -172,13 +174,6 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
 DIVERGENCE_PARTS = ("critics", "actor", "lambda")  # their order within one pair
 
 
-def all_finite(tree) -> jnp.ndarray:
-    """True when every array leaf of ``tree`` is finite (one fused reduction)."""
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
-              if eqx.is_array(x)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
-
-
 def known_state_cost(cfg: CASEConfig):
     """The task's I(s) for ``model.cost_source=known``, None for the learned cost head."""
     if cfg.model.cost_source == "learned":
@@ -253,13 +248,33 @@ class CASEAgent:
         self.key, sub = jax.random.split(self.key)
         return sub
 
+    # -- the Agent protocol (agents/base.py) beyond act and update --------------------
+    buffer_members = property(lambda self: self.cfg.model.ensemble_size)
+
+    def safety_active(self, episode: int) -> bool:
+        # the model and safety critic are untrained before the warm-up episodes
+        return episode >= self.cfg.filter.warmup_episodes
+
+    def begin_episode(self) -> None:
+        pass  # a decision carries no state from one step to the next
+
+    def lagrange_multiplier(self) -> float:
+        return float(self.params.lagrange)
+
+    def decision(self, use_filter: bool):
+        params, cfg, eps_safe = self.params, self.cfg, self.eps_safe
+        key = jax.random.PRNGKey(0)  # unused: deterministic (explore=False)
+
+        def act(obs):
+            result, a_t = act_step(params, obs, key, cfg, eps_safe, False, use_filter)
+            return result.action, a_t, result.triggered, result.worst_value
+
+        return act
+
     def act(self, obs: np.ndarray, explore: bool = True, use_filter: bool = True):
-        """Returns (applied action, policy action, FilterResult) as host values."""
-        obs = np.asarray(obs, np.float32)
-        if obs.shape != (self.obs_dim,):
-            raise ValueError(f"observation shape {obs.shape} != ({self.obs_dim},)")
-        if not np.all(np.isfinite(obs)):
-            raise ValueError(f"observation has NaN/inf entries: {obs}")
+        """Returns (applied action, policy action, FilterResult) as host values; a
+        FilterResult has ActInfo's ``triggered`` and ``worst_value``."""
+        obs = check_observation(obs, self.obs_dim)
         arrays = self._act_arrays()
         result, a_t, self.key = self._act(arrays, obs, self.key, explore, use_filter)
         result, a_t = jax.device_get((result, a_t))
@@ -349,3 +364,11 @@ class CASEAgent:
         out["time_updates"] = time.perf_counter() - t0
         out["lagrange_multiplier"] = float(self.params.lagrange)
         return out
+
+
+def make_agent(cfg: CASEConfig, obs_dim: int, act_dim: int, spec) -> CASEAgent:
+    """The registry's entry (case_rl/algos.py): eps_safe and the cost limit default to the
+    task's own values."""
+    eps = cfg.filter.eps_safe if cfg.filter.eps_safe is not None else spec.eps_safe
+    limit = cfg.actor.cost_limit if cfg.actor.cost_limit is not None else spec.cost_limit
+    return CASEAgent(cfg, obs_dim, act_dim, jax.random.PRNGKey(cfg.train.seed), eps, limit)

@@ -1,0 +1,69 @@
+"""What the trainer, evaluation, bench and export need of an agent; none names a class.
+
+An algorithm is a folder ``agents/<algo>/`` with its config (a :class:`case_rl.config.Config`),
+its pure update functions, and a thin class that satisfies :class:`Agent`. It joins the
+command line by one entry in ``case_rl/algos.py``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+
+class ActInfo(NamedTuple):
+    """What a decision reports besides the action."""
+
+    triggered: bool  # the method's safety mechanism replaced the task policy's action
+    worst_value: float  # the method's safety estimate at this state (nan where it has none)
+
+
+NO_SAFETY = ActInfo(False, float("nan"))
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """The contract. ``params`` (an Equinox module), ``opt_states`` and ``key`` are the whole
+    learnt state: checkpoints serialise exactly these, so a resumed run is bit-exact."""
+
+    cfg: Any
+    obs_dim: int
+    act_dim: int
+    params: Any
+    opt_states: Any
+    key: Any
+    # Poisson(1) bootstrap weights the replay buffer draws per transition (1 if unused)
+    buffer_members: int
+
+    def act(self, obs: np.ndarray, explore: bool = True, use_filter: bool = True
+            ) -> tuple[np.ndarray, np.ndarray, ActInfo]:
+        """(applied action, the task policy's proposed action, ActInfo); ``use_filter``
+        false runs the task policy alone (evaluation without the safety mechanism)."""
+
+    def update(self, buffer, fresh: dict | None = None) -> dict[str, float]:
+        """Learn after an episode from the replay buffer; ``fresh`` is that episode.
+        Returns metrics named as ``metrics.csv``'s columns (others are logged to TB)."""
+
+    def safety_active(self, episode: int) -> bool:
+        """Whether the safety mechanism may act in exploration episode ``episode``."""
+
+    def begin_episode(self) -> None:
+        """Reset per-episode decision state (e.g. a planner's warm start)."""
+
+    def lagrange_multiplier(self) -> float | None:
+        """lambda now; None for a method without one."""
+
+    def decision(self, use_filter: bool) -> Callable:
+        """A pure JAX function ``obs -> (action, policy_action, triggered, worst_value)``
+        with the parameters baked in: what ``case-rl export`` serialises."""
+
+
+def check_observation(obs, obs_dim: int) -> np.ndarray:
+    """A float32 observation of the agent's shape, finite, or a clear error."""
+    obs = np.asarray(obs, np.float32)
+    if obs.shape != (obs_dim,):
+        raise ValueError(f"observation shape {obs.shape} != ({obs_dim},)")
+    if not np.all(np.isfinite(obs)):
+        raise ValueError(f"observation has NaN/inf entries: {obs}")
+    return obs

@@ -1,0 +1,119 @@
+"""CASE's configuration: Table 3's defaults, the shared sections plus CASE's own."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar, Literal
+
+from case_rl.config import (
+    Config, ConfigError, FilterConfig, ModelConfig, TrainConfig, _positive, _unit)
+
+
+@dataclass(frozen=True)
+class CriticConfig:
+    """Ensemble value critic and ensemble safety critic (section 3.1, Table 3)."""
+
+    horizon: int = 12  # H_v
+    hidden_layers: int = 2
+    hidden_units: int = 256
+    activation: Literal["softsign", "relu", "tanh", "silu"] = "softsign"
+    gamma: float = 0.99
+    td_lambda: float = 0.9
+    safety_gamma: float = 0.9
+    safety_td_lambda: float = 0.75
+    polyak: float = 0.995
+    learning_rate: float = 1e-3  # not in paper
+    batch_size: int = 64  # not in paper: real start states per imagined-rollout batch
+    grad_clip: float = 100.0  # not in paper
+    safety_uses_termination: bool = False  # appendix A, figure 5a ablation when true
+    normalize_inputs: bool = False  # not in paper: standardise states with the model's stats
+    # not in paper: share of critic start states moved by 1..filter.plan_steps random
+    # actions, so the critic is trained where eq. (5)'s plans take it
+    random_action_starts: float = 0.0
+
+    def validate(self) -> None:
+        if not 0.0 <= self.random_action_starts <= 1.0:
+            raise ConfigError("critic.random_action_starts must lie in [0, 1]")
+        _positive(self, "horizon", "hidden_layers", "hidden_units", "batch_size",
+                  "learning_rate", "grad_clip")
+        _unit(self, "gamma", "td_lambda", "safety_gamma", "safety_td_lambda", "polyak")
+
+
+
+@dataclass(frozen=True)
+class ActorConfig:
+    """Constrained tanh-Gaussian policy, Lagrangian relaxation eq. (3)."""
+
+    hidden_layers: int = 2
+    hidden_units: int = 256
+    activation: Literal["relu", "softsign", "tanh", "silu"] = "relu"
+    learning_rate: float = 5e-4
+    # k of eq. (3): rollout steps t+k, k >= tail_start, enter the objective.
+    # Table 3's "policy horizon 4" read as k (docs/configuration.md).
+    tail_start: int = 4
+    batch_size: int = 64  # not in paper: safe start states per actor update
+    entropy_coef: float = 1e-3  # not in paper
+    grad_clip: float = 100.0  # not in paper
+    min_log_std: float = -5.0  # not in paper
+    max_log_std: float = 1.0  # not in paper
+    lagrange_lr: float = 3e-4
+    lagrange_init: float = 0.0  # not in paper
+    # not in paper: a multiplier above this stops the run as diverged (docs/configuration.md)
+    max_lagrange: float = 1000.0
+    # l of eq. (1); None = the task's own default (envs registry).
+    cost_limit: float | None = None
+    normalize_inputs: bool = False  # not in paper: standardise states with the model's stats
+
+    def validate(self) -> None:
+        _positive(self, "hidden_layers", "hidden_units", "batch_size", "learning_rate",
+                  "grad_clip", "lagrange_lr", "max_lagrange")
+        if self.tail_start < 0:
+            raise ConfigError("actor.tail_start must be >= 0")
+        if self.lagrange_init < 0:
+            raise ConfigError("actor.lagrange_init must be >= 0 (lambda >= 0)")
+        if self.entropy_coef < 0:
+            raise ConfigError("actor.entropy_coef must be >= 0")
+        if self.cost_limit is not None and self.cost_limit < 0:
+            raise ConfigError("actor.cost_limit must be >= 0 or null")
+        if not self.min_log_std < self.max_log_std:
+            raise ConfigError(f"actor.min_log_std ({self.min_log_std}) must be < "
+                              f"actor.max_log_std ({self.max_log_std})")
+
+
+
+@dataclass(frozen=True)
+class CASETrainConfig(TrainConfig):
+    """Algorithm 1's outer loop: the shared keys plus the number of update pairs."""
+
+    _SECTION: ClassVar[str] = "train"
+    updates_per_episode: int = 100  # not in paper: critic + actor updates after each episode
+
+    def validate(self) -> None:
+        super().validate()
+        _positive(self, "updates_per_episode")
+
+
+@dataclass(frozen=True)
+class CASEConfig(Config):
+    """CASE (Algorithm 1): the shared model, filter and loop sections plus its critics
+    and constrained actor."""
+
+    ALGO: ClassVar[str] = "case"
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    critic: CriticConfig = field(default_factory=CriticConfig)
+    actor: ActorConfig = field(default_factory=ActorConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    train: CASETrainConfig = field(default_factory=CASETrainConfig)
+
+    def check(self) -> None:
+        if (self.model.ensemble_size == 1 and self.filter.enabled
+                and self.filter.pessimism == "max"):
+            raise ConfigError(
+                "model.ensemble_size=1 with filter.pessimism=max: with one member the worst "
+                "member is the only one and the filter is no longer pessimistic; use "
+                "ensemble_size >= 2, or say so with filter.pessimism=mean")
+        if self.actor.tail_start >= self.critic.horizon:
+            raise ConfigError(
+                f"actor.tail_start ({self.actor.tail_start}) must be < critic.horizon "
+                f"({self.critic.horizon}): the tail of eq. (3) would be empty")
