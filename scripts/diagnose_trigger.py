@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from case_rl.agents.critics import critic_inputs
+from case_rl.agents.case.critics import critic_inputs
 from case_rl.envs import make
 from case_rl.envs.quad2d import STATE_HIGH, STATE_LOW
 from case_rl.experiments.evaluate import load_agent

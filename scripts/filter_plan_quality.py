@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from case_rl.agents.case import act_step
+from case_rl.agents.case.agent import act_step
 from case_rl.envs import make
 from case_rl.experiments.evaluate import load_agent
 

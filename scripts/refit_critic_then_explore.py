@@ -13,7 +13,7 @@ from pathlib import Path
 
 import jax.numpy as jnp
 
-from case_rl.config import CASEConfig
+from case_rl.agents.case import CASEConfig
 from case_rl.envs import make
 from case_rl.training import checkpoint
 from case_rl.training.trainer import Trainer, run_episode
