@@ -50,6 +50,16 @@ ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in [
     Algorithm("td3-pid", "TD3 + cost critic, PID Lagrange multiplier",
               "Stooke, Achiam, Abbeel 2020; OmniSafe 0.5 TD3PID",
               "case_rl.agents.td3_lag.config:TD3PIDConfig", "case_rl.agents.td3_lag.agent:make_agent"),
+    Algorithm("loop", "ARC planner over an ensemble model + SAC terminal value (no constraint)",
+              "Sikchi, Zhou, Held, CoRL 2021 (LOOP)",
+              "case_rl.agents.loop.config:LOOPConfig", "case_rl.agents.loop.agent:make_agent"),
+    Algorithm("safe-loop", "LOOP whose ARC keeps only plans within a cost limit",
+              "Sikchi et al. 2021; OmniSafe 0.5 SafeLOOP",
+              "case_rl.agents.loop.config:SafeLOOPConfig", "case_rl.agents.loop.agent:make_agent"),
+    Algorithm("recovery-rl", "SAC task policy; Q_risk trigger; CEM recovery over the model",
+              "Thananjeyan et al., RA-L 2021 (model-based variant)",
+              "case_rl.agents.recovery_rl.config:RecoveryRLConfig",
+              "case_rl.agents.recovery_rl.agent:make_agent"),
 ]}
 
 # sweep name -> (algorithm, overrides)
@@ -61,6 +71,10 @@ PRESETS: dict[str, tuple[str, list[str]]] = {
     # Table 3's filter optimiser as printed: 50 plain gradient steps at lr 0.1
     "case-paper-filter": ("case", ["filter.optimizer=sgd", "filter.optimization_steps=50",
                                    "filter.learning_rate=0.1"]),
+    # the paper's "LOOP" (Table 1): its planner budget tuned down from the original
+    # ("LOOP Slow" = safe-loop at its defaults, OmniSafe's budget)
+    "safe-loop-reduced": ("safe-loop", ["planner.iterations=2", "planner.samples=50"]),
+    "loop-reduced": ("loop", ["planner.iterations=2", "planner.samples=50"]),
 }
 
 

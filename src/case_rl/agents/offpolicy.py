@@ -73,8 +73,11 @@ def offpolicy_update(params: OffPolicyParams, opts, batch, key, cfg, losses: Mod
     y_c = jax.lax.stop_gradient(losses.cost_target(params, batch, cfg))
     q_loss, g_q = eqx.filter_value_and_grad(q_regression_loss)(
         params.q, batch["obs"], batch["act"], y)
+    # the cost critic learns on the applied action; the reward critic on batch["act"],
+    # which Recovery RL sets to the task policy's proposal
+    cost_act = batch.get("cost_act", batch["act"])
     qc_loss, g_qc = eqx.filter_value_and_grad(q_regression_loss)(
-        params.qc, batch["obs"], batch["act"], y_c)
+        params.qc, batch["obs"], cost_act, y_c)
     opt = _adam(c.learning_rate, c.grad_clip)
     upd, q_opt = opt.update(g_q, opts["q"], eqx.filter(params.q, eqx.is_array))
     q = eqx.apply_updates(params.q, upd)
@@ -116,7 +119,7 @@ def offpolicy_update(params: OffPolicyParams, opts, batch, key, cfg, losses: Mod
                                   params.multiplier)
     params = eqx.tree_at(lambda p: p.multiplier, params, mult)
     metrics = {"value_loss": q_loss, "safety_loss": qc_loss, "actor_loss": pi_loss,
-               "cost_return": q_values(params.qc, batch["obs"], batch["act"])[0].mean()}
+               "cost_return": q_values(params.qc, batch["obs"], cost_act)[0].mean()}
     return params, {"q": q_opt, "qc": qc_opt, "actor": pi_opt}, metrics
 
 
@@ -165,11 +168,14 @@ class OffPolicyAgent:
     buffer_members = 1  # no bootstrap weights
 
     def __init__(self, cfg, obs_dim: int, act_dim: int, episode_steps: int,
-                 losses: ModuleType):
+                 losses: ModuleType, task_actions: str = "act", key=None):
+        """``task_actions="policy_act"``: the reward critic and actor learn from the task
+        policy's proposals, the cost critic from the applied actions (Recovery RL)."""
         self.cfg, self.obs_dim, self.act_dim, self.losses = cfg, obs_dim, act_dim, losses
+        self.task_actions = task_actions
         # J_c is an episode's cost; the limit is given per 1 000 steps (OmniSafe's tasks)
         self.cost_limit = float(cfg.lagrange.cost_limit) * episode_steps / 1000.0
-        key = jax.random.PRNGKey(cfg.train.seed)
+        key = jax.random.PRNGKey(cfg.train.seed) if key is None else key
         k_a, k_q, k_c, self.key = jax.random.split(key, 4)
         c = cfg.critic
         actor = losses.init_actor(k_a, obs_dim, act_dim, cfg)
@@ -236,6 +242,8 @@ class OffPolicyAgent:
         n = max(1, int(round(n_new * self.cfg.train.updates_per_step)))
         chunks = -(-n // CHUNK)
         batches = buffer.sample(self.cfg.critic.batch_size, batches=chunks * CHUNK)
+        if self.task_actions == "policy_act":
+            batches["cost_act"], batches["act"] = batches["act"], batches["policy_act"]
         batches = {k: jnp.asarray(v.reshape((chunks, CHUNK) + v.shape[1:]))
                    for k, v in batches.items() if k != "policy_act"}
         params, opts = self.params, self.opt_states

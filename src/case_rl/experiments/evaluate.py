@@ -86,6 +86,7 @@ def evaluate(run_dir: str | Path, episodes: int = 5, use_filter: bool = True,
         [f"applied_action_{j}" for j in range(act_dim)]
     rows, tele = [], []
     for k in range(episodes):
+        agent.begin_episode()
         obs, info = env.reset(seed=seed + k)
         ret = cost = trig = 0.0
         steps, done = 0, False

@@ -104,6 +104,7 @@ class EpisodeProgress:
     def advance(self, row: dict) -> None:
         info = (f"ep {row['episode']} | return {row['episode_return']:.1f} | "
                 f"viol {100 * row['violation_rate']:.1f}% | filter {100 * row['filter_rate']:.1f}% | "
-                f"lambda {row['lagrange_multiplier']:.3f}")
+                + (f"lambda {lam:.3f}" if isinstance(lam := row["lagrange_multiplier"], float)
+                   else "no lambda"))
         self.bar.update(self.task, completed=min(row["env_steps"], self.bar.tasks[0].total),
                         info=info)
