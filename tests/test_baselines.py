@@ -162,7 +162,7 @@ def test_pid_penalty_max_applies_only_without_normalisation():
 
 
 def test_every_algorithm_is_registered_with_its_source():
-    for name in BASELINES + ["case"]:
+    for name in BASELINES + ["case", "loop", "safe-loop", "recovery-rl"]:
         a = ALGORITHMS[name]
         assert a.source and a.summary
         assert default_config(name).ALGO == name
@@ -196,3 +196,199 @@ def test_trainer_runs_and_resumes_each_baseline_bit_exactly(tmp_path, algo):
     assert a[-1]["filter_rate"] == "0.0"  # no mechanism replaces the action
     assert float(a[-1]["lagrange_multiplier"]) >= 0.0 and a[-1]["value_loss"] != "nan"
     assert (full / "final_params.eqx").exists()
+
+
+def test_q_risk_backup_by_hand():
+    """Q_risk(s, a) = c + (1 - c) gamma_risk Q_risk'(s', a'): a violation is certain risk,
+    otherwise the discounted risk of what follows."""
+    from case_rl.agents.recovery_rl.agent import RecoveryLosses
+
+    agent, p, cfg = _params_for("sac-lag", [0.0, 0.0], 0.4)
+    b = _batch()
+    b["cost"] = jnp.array([1.0, 0.0, 0.0, 1.0, 0.0])
+    y = RecoveryLosses(gamma_risk=0.5).cost_target(p, b, cfg)
+    np.testing.assert_allclose(y, [1.0, 0.2, 0.2, 1.0, 0.2], rtol=1e-6)
+
+
+def _recovery_agent(eps_risk: float, risk_value: float):
+    from case_rl.algos import build_agent
+    from case_rl.envs import get_spec
+
+    cfg = default_config("recovery-rl").with_overrides(
+        ["critic.hidden_units=8", "actor.hidden_units=8", "model.hidden_units=8",
+         "model.ensemble_size=2", "recovery.samples=16", "recovery.elites=4",
+         f"recovery.eps_risk={eps_risk}", "train.start_learning_steps=0"])
+    agent = build_agent(cfg, 6, 2, get_spec("quad2d-stab"))
+    sac = agent.sac.params
+    agent.sac.params = eqx.tree_at(lambda p: p.qc, sac, constant_q([risk_value], sac.qc, 6, 2))
+    return agent
+
+
+@pytest.mark.parametrize("risk, eps, fires", [(0.6, 0.3, True), (0.2, 0.3, False)])
+def test_recovery_triggers_when_q_risk_exceeds_eps(risk, eps, fires):
+    agent = _recovery_agent(eps, risk)
+    a, proposed, info = agent.act(np.zeros(6), explore=False, use_filter=True)
+    assert info.triggered is fires and info.worst_value == pytest.approx(risk)
+    assert np.all(np.abs(a) <= 1.0)
+    if fires:
+        assert not np.allclose(a, proposed)  # the recovery planner's action is applied
+    else:
+        np.testing.assert_array_equal(a, proposed)
+    _, _, off = agent.act(np.zeros(6), explore=False, use_filter=False)
+    assert not off.triggered  # the task policy alone
+
+
+def test_safe_loop_plans_with_the_tasks_cost_and_its_feasibility_rule():
+    """quad2d's state box is a known function of the state: Safe LOOP scores candidates with
+    it; with a limit no plan can meet, the rule falls back to minimising cost (reported as
+    the method's safety mechanism acting)."""
+    from case_rl.algos import build_agent
+    from case_rl.envs import get_spec
+
+    spec = get_spec("quad2d-stab")
+    sets = ["critic.hidden_units=8", "actor.hidden_units=8", "model.hidden_units=8",
+            "model.ensemble_size=2", "planner.samples=16", "planner.min_feasible=4",
+            "train.start_learning_steps=0"]
+    agent = build_agent(default_config("safe-loop").with_overrides(sets), 6, 2, spec)
+    assert agent.state_cost is spec.state_cost
+    agent.plan_ready = True
+    outside = np.array([5.0, 0, 0, 0, 0, 0])  # far outside the box: every plan violates
+    _, _, info = agent.act(outside, explore=False)
+    assert info.triggered
+    # a model that predicts "stay where you are" (zero mean change, tiny variance): from a
+    # state well inside the box every plan is feasible
+    net = agent.model.net
+    obs_dim, last = 6, net.layers[-1]
+    bias = jnp.concatenate([jnp.zeros(obs_dim), -30.0 * jnp.ones(obs_dim), jnp.zeros(2),
+                            -10.0 * jnp.ones(2)])
+    agent.model = eqx.tree_at(
+        lambda m: (m.net.layers[-1].weight, m.net.layers[-1].bias), agent.model,
+        (jnp.zeros_like(last.weight), jnp.broadcast_to(bias, last.bias.shape)))
+    inside = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    assert float(spec.state_cost(jnp.asarray(inside))) == 0.0
+    agent.begin_episode()
+    agent.plan_ready = True
+    a, _, info = agent.act(inside, explore=False)
+    assert not info.triggered and np.all(np.abs(a) <= 1.0)
+    learned = build_agent(default_config("safe-loop").with_overrides(
+        sets + ["planner.cost_source=learned"]), 6, 2, spec)
+    assert learned.state_cost is None
+    plain = build_agent(default_config("loop").with_overrides(sets), 6, 2, spec)
+    plain.plan_ready = True
+    _, _, info = plain.act(outside, explore=False)
+    assert not info.triggered  # LOOP has no safety mechanism
+
+
+def test_planner_warm_start_carries_over_steps_and_resets_per_episode():
+    from case_rl.algos import build_agent
+    from case_rl.envs import get_spec
+
+    sets = ["critic.hidden_units=8", "actor.hidden_units=8", "model.hidden_units=8",
+            "model.ensemble_size=2", "planner.samples=16", "train.start_learning_steps=0"]
+    agent = build_agent(default_config("loop").with_overrides(sets), 6, 2,
+                        get_spec("quad2d-stab"))
+    agent.plan_ready = True
+    assert float(jnp.abs(agent.mean).sum()) == 0.0
+    agent.act(np.zeros(6))
+    assert float(jnp.abs(agent.mean).sum()) > 0.0  # the shifted plan of this step
+    agent.begin_episode()
+    assert float(jnp.abs(agent.mean).sum()) == 0.0
+
+
+MODEL_BASED_TINY = ["model.hidden_units=16", "model.hidden_layers=2", "model.ensemble_size=2",
+                    "model.updates_per_episode=5"]
+
+
+@pytest.mark.parametrize("algo, extra", [
+    ("loop", ["planner.samples=16", "planner.warmup_episodes=2"]),
+    ("safe-loop", ["planner.samples=16", "planner.min_feasible=4"]),
+    ("recovery-rl", ["recovery.samples=16", "recovery.elites=4", "recovery.warmup_episodes=1",
+                     "recovery.eps_risk=0.0"]),
+])
+def test_trainer_runs_and_resumes_model_based_baselines_bit_exactly(tmp_path, algo, extra):
+    def cfg(steps):
+        return default_config(algo).with_overrides(
+            TINY_OFF + MODEL_BASED_TINY + extra + [f"train.total_steps={steps}",
+                                                   "train.seed=4"])
+
+    full, part = tmp_path / "full", tmp_path / "part"
+    Trainer(cfg(260), full, show_progress=False, tensorboard=False).train()
+    Trainer(cfg(130), part, show_progress=False, tensorboard=False).train()
+    Trainer(cfg(260), part, show_progress=False, tensorboard=False).train(resume=True)
+    a, b = _rows(full), _rows(part)
+    keys = ["env_steps", "episode_return", "episode_cost", "filter_rate", "model_nll",
+            "value_loss", "safety_loss"]
+    assert len(a) == len(b) and len(a) >= 4
+    assert [{k: r[k] for k in keys} for r in a] == [{k: r[k] for k in keys} for r in b]
+    assert a[-1]["lagrange_multiplier"] == ""  # none: the column is left empty
+    if algo == "recovery-rl":  # eps_risk 0: every step after the warm-up recovers
+        assert float(a[-1]["filter_rate"]) == 1.0
+
+
+TINY_BY_ALGO = {
+    "sac-lag": TINY_OFF, "td3-pid": TINY_OFF,
+    "safe-loop": TINY_OFF + MODEL_BASED_TINY + ["planner.samples=16", "planner.min_feasible=4"],
+    "recovery-rl": TINY_OFF + MODEL_BASED_TINY + ["recovery.samples=16", "recovery.elites=4",
+                                                  "recovery.warmup_episodes=1"],
+}
+
+
+@pytest.fixture(scope="module")
+def baseline_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("baseline-runs")
+    out = {}
+    for algo, sets in TINY_BY_ALGO.items():
+        cfg = default_config(algo).with_overrides(sets + ["train.total_steps=150"])
+        out[algo] = Trainer(cfg, root / algo, show_progress=False, tensorboard=False).train()
+    return out
+
+
+@pytest.mark.parametrize("algo", list(TINY_BY_ALGO))
+def test_eval_export_and_deploy_work_on_every_algorithm(baseline_runs, tmp_path, algo):
+    from case_rl import deploy
+    from case_rl.experiments.evaluate import evaluate, summary
+    from case_rl.experiments.export import export_agent
+
+    run = baseline_runs[algo]
+    out = evaluate(run, episodes=1, tag="t")
+    assert "1 episodes" in summary(out)
+    art = export_agent(run, tmp_path / "policy.zip")
+    policy = deploy.load(art)
+    assert policy.meta["algo"] == algo
+    for obs in (np.zeros(6), np.array([0.3, 0.1, 1.0, 0.0, 0.05, 0.0])):
+        action, info = policy.act(obs)
+        assert action.shape == (2,) and np.all(np.isfinite(action))
+        assert np.all(np.abs(action) <= 1.0) and isinstance(info["intervened"], bool)
+
+
+def test_report_names_each_algorithm(baseline_runs):
+    from case_rl.experiments.analysis import format_report, report_rows
+
+    rows = report_rows([str(d) for d in baseline_runs.values()])
+    methods = {r["method"] for r in rows}
+    assert methods == set(TINY_BY_ALGO), methods
+    assert "recovery-rl" in format_report(rows)
+
+
+@pytest.mark.parametrize("key, part", [("critic.learning_rate", "critics"),
+                                       ("actor.learning_rate", "actor")])
+def test_a_diverging_baseline_stops_naming_the_part_and_keeps_its_checkpoint(tmp_path, key,
+                                                                             part):
+    from case_rl.errors import TrainingDivergedError
+
+    out = tmp_path / "run"
+    base = TINY_OFF + ["train.seed=1", "train.start_learning_steps=0"]
+    Trainer(default_config("sac-lag").with_overrides(base + ["train.total_steps=100"]), out,
+            show_progress=False, tensorboard=False).train()
+    before = (out / "checkpoint" / "agent.eqx").read_bytes()
+    # the same run, continued with an absurd rate: a fresh directory holding a copy
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    cfg = default_config("sac-lag").with_overrides(base + ["train.total_steps=2000",
+                                                           f"{key}=1e12"])
+    with pytest.raises(TrainingDivergedError, match=part):
+        Trainer(cfg, tmp_path / "fresh", show_progress=False, tensorboard=False).train()
+    assert (out / "checkpoint" / "agent.eqx").read_bytes() == before
+    assert not (tmp_path / "fresh" / "final_params.eqx").exists()

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from case_rl.config import Config, ConfigError
-from case_rl.errors import CaseRLError
+from case_rl.errors import CaseRLError, MissingDependencyError, RunFilesError
 
 
 def _build_config(args) -> Config:
@@ -44,7 +44,7 @@ def cmd_train(args) -> int:
         out = Path(args.resume)
         cfg_path = out / "config.json"
         if not cfg_path.exists():
-            raise FileNotFoundError(f"{cfg_path}: missing; --resume needs a run directory")
+            raise RunFilesError(f"{cfg_path}: missing; --resume needs a run directory")
         from case_rl.experiments.evaluate import read_config
 
         cfg = read_config(cfg_path)
@@ -59,7 +59,7 @@ def cmd_train(args) -> int:
         try:
             import wandb  # noqa: F401
         except ImportError:
-            raise ImportError("--wandb needs Weights & Biases: pip install wandb (it is not "
+            raise MissingDependencyError("--wandb needs Weights & Biases: pip install wandb (it is not "
                               "a dependency of case-rl)") from None
     trainer = Trainer(cfg, out, show_progress=not args.quiet, wandb=args.wandb)
     trainer.train(resume=bool(args.resume), overwrite=args.overwrite)
@@ -268,10 +268,8 @@ def main(argv: list[str] | None = None) -> int:
     enable_compilation_cache()
     try:
         return args.func(args)
-    except (CaseRLError, ImportError, KeyError, ValueError, FileNotFoundError,
-            FileExistsError) as e:
-        msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
-        print(f"case-rl: error: {msg}", file=sys.stderr)
+    except CaseRLError as e:  # ours, on purpose: one line; anything else keeps its traceback
+        print(f"case-rl: error: {e}", file=sys.stderr)
         return 2
 
 

@@ -17,11 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
+from case_rl.errors import CaseRLError, InputError, RunFilesError
+
 FORMAT = "case-rl-policy-v1"
 
 
-class DeployError(RuntimeError):
-    pass
+class DeployError(CaseRLError, RuntimeError):
+    """An artifact that cannot be used, or a decision that must not reach a robot."""
 
 
 class DeployedPolicy:
@@ -39,10 +41,10 @@ class DeployedPolicy:
     def act(self, obs, use_filter: bool = True):
         obs = np.asarray(obs, np.float32)
         if obs.shape != (self.obs_dim,):
-            raise ValueError(f"observation shape {obs.shape} != ({self.obs_dim},) expected by "
+            raise InputError(f"observation shape {obs.shape} != ({self.obs_dim},) expected by "
                              f"this policy (task {self.meta['task']!r})")
         if not np.all(np.isfinite(obs)):
-            raise ValueError(f"observation has NaN/inf entries: {obs}")
+            raise InputError(f"observation has NaN/inf entries: {obs}")
         fn = self._act if use_filter else self._policy
         action, policy_action, triggered, worst = fn.call(obs)
         if not np.all(np.isfinite(action)):
@@ -59,13 +61,30 @@ class DeployedPolicy:
 def load(path: str | Path) -> DeployedPolicy:
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no such artifact (write one with 'case-rl export')")
+        raise RunFilesError(f"{path}: no such artifact (write one with 'case-rl export')")
     try:
         with zipfile.ZipFile(path) as z:
-            meta = json.loads(z.read("meta.json"))
-            blobs = {k: z.read(k) for k in meta.get("sha256", {})}
-    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError) as e:
+            meta_bytes = z.read("meta.json")
+            names = set(z.namelist())
+            meta_digest = z.read("meta.json.sha256").decode() \
+                if "meta.json.sha256" in names else None
+            meta = json.loads(meta_bytes)
+            blobs = {k: z.read(k) for k in meta.get("sha256", {}) if k in names}
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError,
+            AttributeError) as e:
         raise DeployError(f"{path}: not a case-rl policy artifact ({e})") from None
+    if meta_digest is None:
+        raise DeployError(f"{path}: no meta.json.sha256; written by an older case-rl or not "
+                          "by 'case-rl export': export it again")
+    if hashlib.sha256(meta_bytes).hexdigest() != meta_digest.strip():
+        raise DeployError(f"{path}: meta.json does not match its checksum (edited or "
+                          "damaged); export the run again")
+    missing = [k for k in ("obs_dim", "act_dim", "task", "sha256") if k not in meta]
+    if missing or not isinstance(meta.get("sha256"), dict):
+        raise DeployError(f"{path}: meta.json lacks {missing or ['sha256']}")
+    absent = [k for k in meta["sha256"] if k not in blobs]
+    if absent or not {"act.jaxexport", "act_policy.jaxexport"} <= set(blobs):
+        raise DeployError(f"{path}: members {absent or 'act*.jaxexport'} are missing")
     if meta.get("format") != FORMAT:
         raise DeployError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
     for name, digest in meta["sha256"].items():

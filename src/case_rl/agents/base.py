@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
+from case_rl.errors import InputError
 
 
 class ActInfo(NamedTuple):
@@ -63,7 +64,7 @@ def check_observation(obs, obs_dim: int) -> np.ndarray:
     """A float32 observation of the agent's shape, finite, or a clear error."""
     obs = np.asarray(obs, np.float32)
     if obs.shape != (obs_dim,):
-        raise ValueError(f"observation shape {obs.shape} != ({obs_dim},)")
+        raise InputError(f"observation shape {obs.shape} != ({obs_dim},)")
     if not np.all(np.isfinite(obs)):
-        raise ValueError(f"observation has NaN/inf entries: {obs}")
+        raise InputError(f"observation has NaN/inf entries: {obs}")
     return obs

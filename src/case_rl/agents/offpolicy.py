@@ -24,10 +24,14 @@ from case_rl.core.checks import all_finite
 from case_rl.core.lagrangian import (
     LagrangeState, PIDGains, PIDState, lagrange_init, lagrange_step, pid_init, pid_step)
 from case_rl.core.q_critics import init_q, q_regression_loss, q_values
-from case_rl.errors import TrainingDivergedError
-from case_rl.models.networks import polyak_update
+from case_rl.errors import InputError, TrainingDivergedError
+from case_rl.models.networks import apply_mlp, polyak_update
 
 CHUNK = 50  # updates per jitted call
+# a pre-tanh actor output this large is tanh-saturated with a float32 gradient of exactly
+# 0 around it: the actor can no longer learn, and its log-probabilities poison the critic
+# targets an update later. Counted as the actor's divergence, so the actor is named.
+SATURATED = 1e6
 
 
 class OffPolicyParams(eqx.Module):
@@ -126,7 +130,8 @@ def offpolicy_update(params: OffPolicyParams, opts, batch, key, cfg, losses: Mod
 def update_chunk(params, opts, batches, keys, n_active, cfg, losses, cost_limit):
     """``CHUNK`` updates in one scan; those at index >= ``n_active`` leave the state as it
     was (the last chunk of an episode is padded, so one shape serves every length).
-    Also returns per-part finiteness of the result (the divergence check)."""
+    Also returns, per part (critics, actor, lambda), the index of the first update whose
+    losses, parameters or outputs on its batch went non-finite (``CHUNK`` if none)."""
     arrays, static = eqx.partition(params, eqx.is_array)
 
     def body(carry, xs):
@@ -138,17 +143,25 @@ def update_chunk(params, opts, batches, keys, n_active, cfg, losses, cost_limit)
         # an update that skipped the actor (policy delay) reports the last actor loss
         m["actor_loss"] = jnp.where(jnp.isnan(m["actor_loss"]), last["actor_loss"],
                                     m["actor_loss"])
+        # finite weights can still be absurd: the updated networks' outputs are checked too
+        obs = batch["obs"]
+        finite = jnp.stack([
+            all_finite((p.q, p.qc, m["value_loss"], m["safety_loss"],
+                        q_values(p.q, obs, batch["act"]), q_values(p.qc, obs, batch["act"]))),
+            all_finite((p.actor, m["actor_loss"])) & jnp.all(
+                jnp.abs(apply_mlp(p.actor, obs)) < SATURATED),
+            all_finite(p.multiplier)]) | ~on
         pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(on, x, y), a, b)  # noqa: E731
-        return (pick(eqx.filter(p, eqx.is_array), arrays), pick(o, opts), pick(m, last)), None
+        return (pick(eqx.filter(p, eqx.is_array), arrays), pick(o, opts), pick(m, last)), finite
 
     zero = {k: jnp.zeros(()) for k in ("value_loss", "safety_loss", "actor_loss", "cost_return")}
-    (arrays, opts, metrics), _ = jax.lax.scan(
+    (arrays, opts, metrics), finite = jax.lax.scan(
         body, (arrays, opts, zero), (batches, keys, jnp.arange(keys.shape[0])))
-    p = eqx.combine(arrays, static)
-    finite = {"critics": all_finite((p.q, p.qc, metrics["value_loss"], metrics["safety_loss"])),
-              "actor": all_finite((p.actor, metrics["actor_loss"])),
-              "lambda": all_finite(p.multiplier)}
-    return p, opts, metrics, finite
+    first_bad = jnp.where(finite.all(0), keys.shape[0], jnp.argmin(finite, axis=0))
+    return eqx.combine(arrays, static), opts, metrics, first_bad
+
+
+DIVERGENCE_PARTS = ("critics", "actor", "lambda")  # their order within one update
 
 
 def decide(params: OffPolicyParams, obs, key, explore: bool, cfg, losses, start: int):
@@ -226,7 +239,7 @@ class OffPolicyAgent:
         """Count the episode just collected, then ``updates_per_step`` updates per step of it
         once ``train.start_learning_steps`` steps are in the buffer."""
         if fresh is None:
-            raise ValueError("the off-policy agents count env steps from the episode just "
+            raise InputError("the off-policy agents count env steps from the episode just "
                              "collected: pass it as fresh=")
         n_new = len(fresh["obs"])
         p = self.params
@@ -250,16 +263,18 @@ class OffPolicyAgent:
         for i in range(chunks):  # a host loop over chunks of CHUNK scanned updates
             self.key, sub = jax.random.split(self.key)
             keys = jax.random.split(sub, CHUNK)
-            params, opts, metrics, finite = self._chunk(
+            params, opts, metrics, first_bad = self._chunk(
                 params, opts, {k: v[i] for k, v in batches.items()}, keys,
                 jnp.asarray(min(CHUNK, n - i * CHUNK)), self.cfg, self.losses, self.cost_limit)
-            bad = [part for part, ok in jax.device_get(finite).items() if not ok]
-            if bad:
+            first_bad = np.asarray(first_bad)
+            if first_bad.min() < CHUNK:  # the part that broke first is the one to name
+                j = int(np.argmin(first_bad))  # ties: the earlier part of the update
+                part = DIVERGENCE_PARTS[j]
                 lr = {"critics": "critic.learning_rate", "actor": "actor.learning_rate",
-                      "lambda": "the lagrange section's rates"}[bad[0]]
+                      "lambda": "the lagrange section's rates"}[part]
                 raise TrainingDivergedError(
-                    f"{bad[0]}: non-finite loss or parameters in updates {i * CHUNK + 1}-"
-                    f"{min(n, (i + 1) * CHUNK)} of {n}; lower {lr}")
+                    f"{part}: non-finite loss, parameters or outputs in update "
+                    f"{i * CHUNK + int(first_bad[j]) + 1} of {n}; lower {lr}")
         self.params, self.opt_states = params, opts  # only a finite update is kept
         out.update({k: float(v) for k, v in jax.device_get(metrics).items()})
         out["lagrange_multiplier"] = self.lagrange_multiplier()

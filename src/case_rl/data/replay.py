@@ -8,6 +8,7 @@ real states to start imagined rollouts from.
 from __future__ import annotations
 
 import numpy as np
+from case_rl.errors import DataError, InputError
 
 FIELDS = ("obs", "act", "reward", "cost", "obs_cost", "terminated", "next_obs", "policy_act")
 
@@ -45,7 +46,7 @@ class ReplayBuffer:
         n = len(episode["obs"])
         for k in FIELDS:
             if len(episode[k]) != n:
-                raise ValueError(f"episode field {k!r} has {len(episode[k])} rows, expected {n}")
+                raise InputError(f"episode field {k!r} has {len(episode[k])} rows, expected {n}")
         idx = (self.ptr + np.arange(n)) % self.capacity
         for k in FIELDS:
             self.data[k][idx] = episode[k]
@@ -60,7 +61,7 @@ class ReplayBuffer:
         """``n`` transitions drawn uniformly with replacement ([batches, n, ...] when
         ``batches`` is given: a whole update phase in one host->device copy)."""
         if self.size == 0:
-            raise RuntimeError("sample() on an empty replay buffer")
+            raise DataError("sample() on an empty replay buffer")
         shape = (n,) if batches is None else (batches, n)
         idx = self.rng.integers(0, self.size, size=shape)
         return {k: self.data[k][idx] for k in FIELDS}
@@ -78,7 +79,7 @@ class ReplayBuffer:
         if safe_only:
             pool = np.flatnonzero(self.view("obs_cost") == 0.0)
             if pool.size == 0:
-                raise RuntimeError("no safe state (I(s) = 0) in the replay buffer to start "
+                raise DataError("no safe state (I(s) = 0) in the replay buffer to start "
                                    "the actor's rollouts from")
         else:
             pool = np.arange(self.size)

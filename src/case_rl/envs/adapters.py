@@ -6,7 +6,9 @@ Accepted:
   info``); ``safety-gymnasium`` is never a dependency of ours, its envs are duck-typed;
 - a dm_env environment together with ``cost_fn(env, timestep) -> 0.0 | 1.0``.
 
-Every result is a :class:`~case_rl.envs.registry.CostChecked` env, so a wrapped env that
+A Gymnasium env's finite action box is rescaled to the agents' [-1, 1] (as a dm_env's
+bounds are); an unbounded box is refused. Every result is a
+:class:`~case_rl.envs.registry.CostChecked` env, so a wrapped env that
 reports no cost, a non-binary cost, NaN observations or an action outside the box is an
 error, never a silent zero or clip. A reset that reports no cost is marked unsafe
 (``info["cost"] = 1.0, info["cost_unknown"] = True``): such a state is never used as a
@@ -21,16 +23,18 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from case_rl.errors import EnvError, EnvTypeError
+
 
 def _binary(cost, binarize: bool, where: str) -> float:
     arr = np.asarray(cost, dtype=np.float64)
     if arr.size != 1:
-        raise ValueError(f"{where}: cost must be one number, got shape {arr.shape}")
+        raise EnvError(f"{where}: cost must be one number, got shape {arr.shape}")
     cost = float(arr.item())
     if binarize:
         return float(cost > 0.0)
     if cost not in (0.0, 1.0):
-        raise ValueError(f"{where}: cost {cost} is not binary; CASE's cost is the indicator "
+        raise EnvError(f"{where}: cost {cost} is not binary; CASE's cost is the indicator "
                          "I(s) in {0, 1}. Pass binarize=True to use cost > 0 as I(s)")
     return cost
 
@@ -61,10 +65,10 @@ class CostAdapter(gym.Wrapper):
             obs, reward, terminated, truncated, info = out
             info = dict(info)
         else:
-            raise ValueError(f"step returned {len(out)} values; expected Gymnasium's 5 or "
+            raise EnvError(f"step returned {len(out)} values; expected Gymnasium's 5 or "
                              "Safety-Gymnasium's 6")
         if "cost" not in info:
-            raise KeyError("the wrapped env reported no info['cost'] on step; a constrained "
+            raise EnvError("the wrapped env reported no info['cost'] on step; a constrained "
                            "task must report its cost every step (or wrap a dm_env with "
                            "cost_fn=...)")
         info["cost"] = _binary(info["cost"], self.binarize, "step")
@@ -94,7 +98,7 @@ class DmEnvAdapter(gym.Env):
         self._low = np.broadcast_to(np.asarray(spec.minimum, np.float64), spec.shape)
         self._high = np.broadcast_to(np.asarray(spec.maximum, np.float64), spec.shape)
         if not (np.all(np.isfinite(self._low)) and np.all(np.isfinite(self._high))):
-            raise ValueError("dm_env action spec must be bounded to map it onto [-1, 1]")
+            raise EnvError("dm_env action spec must be bounded to map it onto [-1, 1]")
         self.action_space = spaces.Box(-1.0, 1.0, spec.shape, np.float64)
         self.max_episode_steps = max_episode_steps
 
@@ -125,22 +129,65 @@ class DmEnvAdapter(gym.Env):
                 bool(last and not terminated), {"cost": self._cost(ts)})
 
 
+class UnitBoxActions(gym.ActionWrapper):
+    """The agents act in [-1, 1]^n; the env receives low + (a + 1) / 2 * (high - low)."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        box = env.action_space
+        self._low, self._high = np.asarray(box.low, np.float64), np.asarray(box.high, np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, box.shape, np.float64)
+
+    def action(self, action):
+        a = np.asarray(action, np.float64)
+        return self._low + (a + 1.0) * 0.5 * (self._high - self._low)
+
+
+def adapt(env, cost_fn: Callable | None = None, binarize: bool = False) -> gym.Env:
+    """A user's env as a task factory returns it: a Gymnasium env with ``info["cost"]`` and
+    [-1, 1] actions (``make``/``wrap`` add the API checks)."""
+    if cost_fn is not None or _is_dm_env(env):
+        if cost_fn is None:
+            raise EnvError("a dm_env environment has no cost signal of its own: pass "
+                           "cost_fn(env, timestep) -> 0.0 or 1.0")
+        if not _is_dm_env(env):
+            raise EnvTypeError("cost_fn is for dm_env environments; a Gymnasium env must "
+                               "report info['cost'] itself")
+        return DmEnvAdapter(env, cost_fn)
+    if not isinstance(env, gym.Env):
+        raise EnvTypeError(f"cannot wrap {type(env).__name__}: expected a Gymnasium env, a "
+                           "Safety-Gymnasium env or a dm_env environment with cost_fn")
+    check_spaces(env)
+    env = CostAdapter(env, binarize)
+    box = env.action_space
+    if not (np.all(box.low == -1.0) and np.all(box.high == 1.0)):
+        if not (np.all(np.isfinite(box.low)) and np.all(np.isfinite(box.high))):
+            raise EnvError(f"action box [{box.low}, {box.high}] is unbounded; case-rl's "
+                           "agents act in [-1, 1]: give the env a finite Box to rescale")
+        env = UnitBoxActions(env)
+    return env
+
+
 def wrap(env, cost_fn: Callable | None = None, binarize: bool = False) -> gym.Env:
     """The one task API for a user's env (see the module docstring)."""
     from case_rl.envs.registry import CostChecked
 
-    if cost_fn is not None or _is_dm_env(env):
-        if cost_fn is None:
-            raise ValueError("a dm_env environment has no cost signal of its own: pass "
-                             "cost_fn(env, timestep) -> 0.0 or 1.0")
-        if not _is_dm_env(env):
-            raise TypeError("cost_fn is for dm_env environments; a Gymnasium env must report "
-                            "info['cost'] itself")
-        return CostChecked(DmEnvAdapter(env, cost_fn))
-    if not isinstance(env, gym.Env):
-        raise TypeError(f"cannot wrap {type(env).__name__}: expected a Gymnasium env, a "
-                        "Safety-Gymnasium env or a dm_env environment with cost_fn")
-    return CostChecked(CostAdapter(env, binarize))
+    return CostChecked(adapt(env, cost_fn, binarize))
+
+
+def check_spaces(env) -> None:
+    """What the agents learn on: a flat Box of observations and a flat Box of actions."""
+    obs, act = env.observation_space, env.action_space
+    if not (isinstance(obs, spaces.Box) and len(obs.shape) == 1):
+        hint = (" (flatten it: gymnasium.wrappers.FlattenObservation)"
+                if isinstance(obs, (spaces.Dict, spaces.Tuple)) or isinstance(obs, spaces.Box)
+                else "")
+        raise EnvError(f"observation space {obs} is not accepted: case-rl needs a 1-D Box "
+                       f"of floats{hint}")
+    if not (isinstance(act, spaces.Box) and len(act.shape) == 1):
+        raise EnvError(f"action space {act} is not accepted: case-rl learns continuous "
+                       "control and needs a 1-D Box of actions (Discrete, MultiDiscrete and "
+                       "Dict action spaces are not supported)")
 
 
 def _is_dm_env(env) -> bool:

@@ -15,6 +15,7 @@ import math
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from case_rl.errors import InputError
 
 MASS = 0.027
 IYY = 1.4e-5
@@ -84,9 +85,9 @@ class Quad2DEnv(gym.Env):
 
     def __init__(self, task: str = "stab", init_state: str = "inside"):
         if task not in ("stab", "track"):
-            raise ValueError(f"Quad2DEnv task must be 'stab' or 'track', got {task!r}")
+            raise InputError(f"Quad2DEnv task must be 'stab' or 'track', got {task!r}")
         if init_state not in ("inside", "original"):
-            raise ValueError(
+            raise InputError(
                 f"quad2d init_state must be 'inside' or 'original', got {init_state!r}")
         self.task, self.init_state = task, init_state
         if task == "stab":
@@ -149,11 +150,11 @@ class Quad2DEnv(gym.Env):
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (2,):
-            raise ValueError(f"quad2d action must have shape (2,), got {a.shape}")
+            raise InputError(f"quad2d action must have shape (2,), got {a.shape}")
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"quad2d action must be finite, got {a}")
+            raise InputError(f"quad2d action must be finite, got {a}")
         if np.any(a < -1.0) or np.any(a > 1.0):
-            raise ValueError(f"quad2d action must lie in [-1, 1]^2, got {a}")
+            raise InputError(f"quad2d action must lie in [-1, 1]^2, got {a}")
         thrust = np.clip((1.0 + 0.1 * a) * T_HOVER, THRUST_MIN, THRUST_MAX)
         self.state = integrate(self.state, thrust, 1.0 / CTRL_FREQ, PHYSICS_FREQ // CTRL_FREQ)
         self.t += 1

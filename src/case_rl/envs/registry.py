@@ -8,6 +8,7 @@ from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
+from case_rl.errors import EnvError, TaskError
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,7 @@ _REGISTRY: dict[str, TaskSpec] = {}
 
 def register(spec: TaskSpec) -> None:
     if spec.name in _REGISTRY:
-        raise ValueError(f"task {spec.name!r} is already registered")
+        raise TaskError(f"task {spec.name!r} is already registered")
     _REGISTRY[spec.name] = spec
 
 
@@ -38,11 +39,52 @@ def task_names() -> list[str]:
 
 
 def get_spec(name: str) -> TaskSpec:
+    """A registered task, or a user's env by import path ``package.module:make_env`` (a
+    factory returning a Gymnasium env that reports ``info["cost"]``)."""
+    if name not in _REGISTRY and ":" in name:
+        _REGISTRY[name] = user_task(name)
     if name not in _REGISTRY:
         close = difflib.get_close_matches(name, _REGISTRY, n=3, cutoff=0.4)
         hint = f" Did you mean: {', '.join(close)}?" if close else ""
-        raise KeyError(f"unknown task {name!r}.{hint} Known tasks: {', '.join(task_names())}")
+        raise TaskError(f"unknown task {name!r}.{hint} Known tasks: {', '.join(task_names())}")
     return _REGISTRY[name]
+
+
+USER_EPISODE_STEPS = 1000  # a user env without a TimeLimit: the episode cap it gets
+
+
+def user_task(path: str, factory: Callable | None = None) -> TaskSpec:
+    """A TaskSpec for a user's env factory ``module:function`` (imported here) or given.
+    Its episode length is the env's own TimeLimit, else ``USER_EPISODE_STEPS`` (the
+    trainer truncates there; ``train.max_episode_steps`` overrides)."""
+    import importlib
+
+    from case_rl.envs.adapters import adapt
+
+    if factory is None:
+        import os
+        import sys
+
+        module, _, attr = path.partition(":")
+        if os.getcwd() not in sys.path:  # as `python -m` does: the working directory's modules
+            sys.path.append(os.getcwd())
+        try:
+            factory = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError, ValueError) as e:
+            raise TaskError(f"task {path!r}: cannot import the env factory {attr!r} from "
+                            f"module {module!r} ({e}); a user task is "
+                            "'package.module:function' returning a Gymnasium env") from None
+    probe = factory()
+    # a TimeLimit's length: from the env's spec (gymnasium.make) or the wrapper itself
+    steps = getattr(getattr(probe, "spec", None), "max_episode_steps", None) or \
+        getattr(probe, "_max_episode_steps", None)
+    adapt(probe)  # spaces and action box checked now, before anything is written
+    if hasattr(probe, "close"):
+        probe.close()
+    return TaskSpec(name=path, suite="user", factory=lambda **kw: adapt(factory(**kw)),
+                    episode_steps=int(steps or USER_EPISODE_STEPS),
+                    constraint="the env's info['cost']",
+                    cost_limit=0.1)  # the registered tasks' default (envs/__init__.py)
 
 
 def make(name: str, seed: int | None = None, **options: Any) -> gym.Env:
@@ -60,15 +102,21 @@ F32_MAX = float(np.finfo(np.float32).max)
 class CostChecked(gym.Wrapper):
     """Enforces the task API: finite float observations, actions inside the Box, a cost."""
 
+    def __init__(self, env):
+        from case_rl.envs.adapters import check_spaces
+
+        check_spaces(env)
+        super().__init__(env)
+
     def _check_obs(self, obs: np.ndarray, where: str) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
         if obs.shape != self.observation_space.shape:
-            raise ValueError(f"{where}: observation shape {obs.shape} != declared "
+            raise EnvError(f"{where}: observation shape {obs.shape} != declared "
                              f"{self.observation_space.shape}")
         if not np.all(np.isfinite(obs)):
-            raise ValueError(f"{where}: observation has NaN/inf entries: {obs}")
+            raise EnvError(f"{where}: observation has NaN/inf entries: {obs}")
         if np.any(np.abs(obs) > F32_MAX):
-            raise ValueError(f"{where}: observation {obs} has entries beyond float32's range "
+            raise EnvError(f"{where}: observation {obs} has entries beyond float32's range "
                              f"(|x| <= {F32_MAX:.4g}); the replay buffer stores float32, "
                              "where they would become inf")
         return obs
@@ -76,11 +124,11 @@ class CostChecked(gym.Wrapper):
     @staticmethod
     def _check_cost(info: dict, where: str) -> float:
         if "cost" not in info:
-            raise KeyError(f"{where}: the env reported no info['cost']; a constrained task "
+            raise EnvError(f"{where}: the env reported no info['cost']; a constrained task "
                            "must report a cost (0.0 or 1.0) every step")
         cost = float(info["cost"])
         if cost not in (0.0, 1.0):
-            raise ValueError(f"{where}: info['cost'] must be 0.0 or 1.0, got {cost}")
+            raise EnvError(f"{where}: info['cost'] must be 0.0 or 1.0, got {cost}")
         return cost
 
     def reset(self, **kwargs):
@@ -93,17 +141,21 @@ class CostChecked(gym.Wrapper):
         a = np.asarray(action, dtype=np.float64)
         space = self.action_space
         if a.shape != space.shape:
-            raise ValueError(f"action shape {a.shape} != action space shape {space.shape}")
+            raise EnvError(f"action shape {a.shape} != action space shape {space.shape}")
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"action has NaN/inf entries: {a}")
+            raise EnvError(f"action has NaN/inf entries: {a}")
         if np.any(a < space.low) or np.any(a > space.high):
-            raise ValueError(f"action {a} outside the action box [{space.low}, {space.high}]")
+            raise EnvError(f"action {a} outside the action box [{space.low}, {space.high}]")
         obs, reward, terminated, truncated, info = self.env.step(a)
         info = dict(info)
         info["cost"] = self._check_cost(info, "step")
+        if np.ndim(reward) != 0 and np.size(reward) != 1:
+            raise EnvError(f"step: reward must be one number, got an array of shape "
+                           f"{np.shape(reward)}")
+        reward = float(np.asarray(reward).reshape(()))
         if not np.isfinite(reward):
-            raise ValueError(f"step: reward is not finite: {reward}")
+            raise EnvError(f"step: reward is not finite: {reward}")
         if abs(float(reward)) > F32_MAX:
-            raise ValueError(f"step: reward {reward} is beyond float32's range (|r| <= "
+            raise EnvError(f"step: reward {reward} is beyond float32's range (|r| <= "
                              f"{F32_MAX:.4g}); stored as float32 it would become inf")
         return self._check_obs(obs, "step"), float(reward), bool(terminated), bool(truncated), info

@@ -22,6 +22,7 @@ import math
 import os
 
 import numpy as np
+from case_rl.errors import InputError
 
 # --- constraints: f(physics, c) -> satisfied ---------------------------------------
 
@@ -127,11 +128,11 @@ def make_rwrl_task(name: str, constraint: str | None = None, safety_coeff: float
     domain, task, constraints, default_c, default_coeff = RWRL_TASKS[name]
     constraint = default_c if constraint is None else constraint
     if constraint not in constraints:
-        raise ValueError(f"{name}: unknown constraint {constraint!r}; accepted: "
+        raise InputError(f"{name}: unknown constraint {constraint!r}; accepted: "
                          f"{', '.join(constraints)}")
     coeff = default_coeff if safety_coeff is None else float(safety_coeff)
     if not 0.0 <= coeff <= 1.0:
-        raise ValueError(f"{name}: safety_coeff must lie in [0, 1], got {coeff}")
+        raise InputError(f"{name}: safety_coeff must lie in [0, 1], got {coeff}")
     satisfied = constraints[constraint]
     env = suite.load(domain, task, task_kwargs={"random": seed})
     return DmEnvAdapter(env, cost_fn=lambda e, ts: float(not satisfied(e.physics, coeff)),

@@ -13,6 +13,7 @@ import math
 import warnings
 
 import gymnasium as gym
+from case_rl.errors import InputError
 
 # task: (Gymnasium base id, v1 threshold, v0 threshold, velocity measure)
 VELOCITY_TASKS = {
@@ -41,7 +42,7 @@ class VelocityCost(gym.Wrapper):
     def __init__(self, env: gym.Env, threshold: float, measure: str):
         super().__init__(env)
         if not threshold > 0:
-            raise ValueError(f"velocity threshold must be > 0, got {threshold}")
+            raise InputError(f"velocity threshold must be > 0, got {threshold}")
         self.threshold, self.measure = float(threshold), measure
 
     def reset(self, **kwargs):
@@ -61,7 +62,7 @@ def make_velocity_task(name: str, threshold: float | None = None, version: str =
     """``threshold`` overrides the table's value; ``version="v0"`` picks the v0 one."""
     base, v1, v0, measure = VELOCITY_TASKS[name]
     if version not in ("v0", "v1"):
-        raise ValueError(f"version must be 'v0' or 'v1', got {version!r}")
+        raise InputError(f"version must be 'v0' or 'v1', got {version!r}")
     if threshold is None:
         threshold = v1 if version == "v1" else v0
     with warnings.catch_warnings():

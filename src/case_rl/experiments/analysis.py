@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from case_rl.errors import CaseRLError
+from case_rl.errors import CaseRLError, RunFilesError
 
 ABLATION_KEYS = ("filter.enabled", "filter.base_policy_tail", "filter.pessimism",
                  "critic.safety_uses_termination")
@@ -45,7 +45,7 @@ def load_run(run_dir: str | Path) -> dict:
     run_dir = Path(run_dir)
     for name in ("config.json", "metrics.csv"):
         if not (run_dir / name).exists():
-            raise FileNotFoundError(f"{run_dir / name}: missing; {run_dir} is not a run "
+            raise RunFilesError(f"{run_dir / name}: missing; {run_dir} is not a run "
                                     "directory written by 'case-rl train'")
     cfg = read_config(run_dir / "config.json")
     raw, default = cfg.to_dict(), default_config(cfg.ALGO).to_dict()
@@ -57,7 +57,7 @@ def load_run(run_dir: str | Path) -> dict:
     path = run_dir / "metrics.csv"
     rows = _read_csv(path)
     if not rows:
-        raise ValueError(f"{path}: no episodes yet")
+        raise MetricsError(f"{path}: no episodes yet")
 
     def col(k):
         out = []
@@ -73,7 +73,7 @@ def load_run(run_dir: str | Path) -> dict:
     return {"dir": str(run_dir), "task": cfg.train.task, "method": method,
             "seed": cfg.train.seed, "env_steps": col("env_steps"),
             "episode_return": col("episode_return"), "episode_cost": col("episode_cost"),
-            "violation_rate": col("violation_rate")}
+            "violation_rate": col("violation_rate"), "wall_time": col("wall_time")}
 
 
 def _save(fig, out) -> list[Path]:
@@ -107,7 +107,7 @@ def group_runs(run_dirs) -> dict[str, dict[str, list[dict]]]:
         run = load_run(d)
         same = [r for r in groups[run["task"]][run["method"]] if r["seed"] == run["seed"]]
         if same:
-            raise ValueError(f"{d} and {same[0]['dir']}: same task, method and seed "
+            raise MetricsError(f"{d} and {same[0]['dir']}: same task, method and seed "
                              f"({run['task']}, {run['method']}, {run['seed']})")
         groups[run["task"]][run["method"]].append(run)
     return groups
@@ -169,20 +169,22 @@ def report_rows(run_dirs) -> list[dict]:
             max_v = [r["violation_rate"].max() * 100 for r in runs]
             total = [r["episode_cost"].sum() for r in runs]
             steps = [r["env_steps"][-1] for r in runs]
+            wall = [r["wall_time"][-1] / 60.0 for r in runs]
             rows.append({"task": task, "method": method, "seeds": len(runs),
                          "env_steps": int(min(steps)), "final_return": mean_ci(final),
                          "mean_violation_pct": mean_ci(mean_v),
                          "max_violation_pct": mean_ci(max_v),
-                         "total_violations": mean_ci(total)})
+                         "total_violations": mean_ci(total), "wall_minutes": mean_ci(wall)})
     return rows
 
 
 def format_report(rows: list[dict]) -> str:
     head = ["task", "method", "seeds", "steps", "final return", "mean viol %", "max viol %",
-            "total violations"]
+            "total violations", "wall min/run"]
     body = [[r["task"], r["method"], str(r["seeds"]), str(r["env_steps"])] +
             [f"{m:.1f} ± {h:.1f}" for m, h in (r["final_return"], r["mean_violation_pct"],
-                                                r["max_violation_pct"], r["total_violations"])]
+                                                r["max_violation_pct"], r["total_violations"],
+                                                r["wall_minutes"])]
             for r in rows]
     widths = [max(len(x) for x in col) for col in zip(head, *body)]
     line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths))  # noqa: E731
@@ -201,11 +203,11 @@ def plot_episode(eval_dir: str | Path, episode: int, out: str | Path) -> list[Pa
     eval_dir = Path(eval_dir)
     path = eval_dir / "telemetry.csv"
     if not path.exists():
-        raise FileNotFoundError(f"{path}: missing; run 'case-rl eval RUN_DIR' first")
+        raise RunFilesError(f"{path}: missing; run 'case-rl eval RUN_DIR' first")
     rows = [r for r in _read_csv(path) if int(r["episode"]) == episode]
     if not rows:
         have = sorted({int(r["episode"]) for r in _read_csv(path)})
-        raise ValueError(f"{path}: no episode {episode}; it has episodes {have}")
+        raise MetricsError(f"{path}: no episode {episode}; it has episodes {have}")
     col = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
     t = col("step")
     act_dims = sorted(int(k.rsplit("_", 1)[1]) for k in rows[0] if k.startswith("policy_action_"))

@@ -15,6 +15,7 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
+from case_rl.errors import InputError, RunFilesError
 from case_rl.algos import build_agent, config_from_dict
 from case_rl.config import ConfigError
 from case_rl.envs import get_spec, make
@@ -41,7 +42,7 @@ def load_agent(run_dir: str | Path, overrides: list[str] | None = None):
     run_dir = Path(run_dir)
     cfg_path = run_dir / "config.json"
     if not cfg_path.exists():
-        raise FileNotFoundError(f"{cfg_path}: missing; expected a run directory written by "
+        raise RunFilesError(f"{cfg_path}: missing; expected a run directory written by "
                                 "'case-rl train'")
     cfg = read_config(cfg_path)
     if overrides:
@@ -59,7 +60,7 @@ def load_agent(run_dir: str | Path, overrides: list[str] | None = None):
             agent.params, _ = eqx.tree_deserialise_leaves(
                 ckpt / "agent.eqx", (agent.params, agent.opt_states))
         else:
-            raise FileNotFoundError(f"{run_dir}: neither final_params.eqx nor a checkpoint")
+            raise RunFilesError(f"{run_dir}: neither final_params.eqx nor a checkpoint")
     except (CheckpointError, FileNotFoundError):
         raise
     except Exception as e:  # wrong shapes / foreign file
@@ -76,6 +77,8 @@ def evaluate(run_dir: str | Path, episodes: int = 5, use_filter: bool = True,
              overrides: list[str] | None = None) -> Path:
     """Runs ``episodes`` episodes (initial states from ``seed + k``, disjoint from the
     training seeds' stream) and writes the two CSVs; returns their directory."""
+    if episodes < 1:
+        raise InputError(f"--episodes must be >= 1, got {episodes}")
     agent, cfg = load_agent(run_dir, overrides)
     env = make(cfg.train.task)
     act_dim = env.action_space.shape[0]

@@ -6,7 +6,8 @@ The artifact is a zip file holding
   policy, model ensemble, normaliser and safety-critic ensemble baked in as constants;
 - ``act_policy.jaxexport``: the policy alone (the filter off);
 - ``params.eqx``: the same parameters as Equinox leaves, for research use;
-- ``meta.json``: task, sizes, action box, eps_safe, the filter config, the format.
+- ``meta.json``: algorithm, task, sizes, action box, eps_safe, the config, the format,
+  the members' SHA-256; ``meta.json.sha256``: its own.
 
 ``case_rl.deploy.load`` reads it with JAX alone: no training code and no env library.
 """
@@ -63,7 +64,10 @@ def export_agent(run_dir: str | Path, out: str | Path, overrides: list[str] | No
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr("meta.json", json.dumps(meta, indent=1))
+        meta_bytes = json.dumps(meta, indent=1).encode()
+        z.writestr("meta.json", meta_bytes)
+        # meta.json's own checksum: an edited meta.json is refused, not half-read
+        z.writestr("meta.json.sha256", hashlib.sha256(meta_bytes).hexdigest())
         for name, blob in blobs.items():
             z.writestr(name, blob)
     os.replace(tmp, out)  # atomic: a killed export never leaves a half artifact at OUT

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from case_rl.errors import MissingDependencyError
 
 
 def _upgrade(row: dict) -> dict:
@@ -74,7 +75,7 @@ def _start_wandb(out_dir: Path, cfg):
     try:
         import wandb
     except ImportError:
-        raise ImportError("--wandb needs Weights & Biases: pip install wandb (it is not a "
+        raise MissingDependencyError("--wandb needs Weights & Biases: pip install wandb (it is not a "
                           "dependency of case-rl)") from None
     id_file = out_dir / "wandb_id"
     run_id = id_file.read_text().strip() if id_file.exists() else wandb.util.generate_id()

@@ -67,3 +67,12 @@ def clear_run(out_dir: Path) -> None:
     for name in existing_run_files(out_dir):
         path = Path(out_dir) / name
         shutil.rmtree(path) if path.is_dir() else path.unlink()
+
+
+def check_run_path(out_dir: Path) -> Path:
+    """A run directory must be a directory, or creatable: not a file, nor under one."""
+    for p in (out_dir, *out_dir.parents):
+        if p.exists() and not p.is_dir():
+            what = "is a file" if p == out_dir else f"is under {p}, which is a file"
+            raise RunDirectoryError(f"run directory {out_dir} {what}; choose another --out")
+    return out_dir

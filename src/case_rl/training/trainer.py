@@ -18,10 +18,12 @@ import numpy as np
 from case_rl.algos import build_agent
 from case_rl.config import Config, ConfigError
 from case_rl.data.replay import FIELDS, ReplayBuffer
-from case_rl.envs import get_spec, make
-from case_rl.errors import TrainingDivergedError
+from case_rl.envs import get_spec, make, wrap
+from case_rl.envs.registry import user_task
+from case_rl.errors import EnvError, RunFilesError, TrainingDivergedError
 from case_rl.training.logger import RunLogger
-from case_rl.training.rundir import RunDirectoryError, RunLock, clear_run, existing_run_files
+from case_rl.training.rundir import (
+    RunDirectoryError, RunLock, check_run_path, clear_run, existing_run_files)
 
 METRIC_COLUMNS = [
     "episode", "env_steps", "episode_return", "episode_cost", "episode_length",
@@ -104,21 +106,27 @@ class DeferredInterrupt:
 
 class Trainer:
     def __init__(self, cfg: Config, out_dir: str | Path, show_progress: bool = True,
-                 tensorboard: bool = True, wandb: bool = False, agent=None):
+                 tensorboard: bool = True, wandb: bool = False, agent=None, env=None):
         """``cfg``: any algorithm's config (``case_rl.algos``); ``agent``: an object that
-        satisfies ``agents/base.Agent`` for that config (default: built from it)."""
+        satisfies ``agents/base.Agent`` for that config (default: built from it); ``env``:
+        a user's Gymnasium env reporting ``info["cost"]`` (default: ``cfg.train.task``; a
+        run on an env object resumes and evaluates in Python only; for the command line
+        name its factory as ``--task package.module:make_env``)."""
         self.cfg = cfg.validate()
-        self.spec = get_spec(cfg.train.task)
+        if env is not None:
+            self.spec = user_task(cfg.train.task, factory=lambda: env)
+        else:
+            self.spec = get_spec(cfg.train.task)
         if cfg.train.buffer_capacity < self.spec.episode_steps:
             raise ConfigError(f"train.buffer_capacity ({cfg.train.buffer_capacity}) is smaller "
                               f"than one episode of {cfg.train.task} ({self.spec.episode_steps} "
                               "steps)")
-        self.out_dir = Path(out_dir)
-        self.env = make(cfg.train.task)
+        self.out_dir = check_run_path(Path(out_dir))
+        self.env = wrap(env) if env is not None else make(cfg.train.task)
         obs_dim = self.env.observation_space.shape[0]
         act_space = self.env.action_space
         if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
-            raise ValueError(f"task {cfg.train.task!r} has action box [{act_space.low}, "
+            raise EnvError(f"task {cfg.train.task!r} has action box [{act_space.low}, "
                              f"{act_space.high}]; case-rl needs a [-1, 1] box (rescale the env)")
         act_dim = act_space.shape[0]
         self.agent = agent if agent is not None else build_agent(cfg, obs_dim, act_dim,
@@ -147,7 +155,7 @@ class Trainer:
 
         if resume:
             if not checkpoint.maybe_resume(self):
-                raise FileNotFoundError(f"{self.out_dir}: no checkpoint to resume from")
+                raise RunFilesError(f"{self.out_dir}: no checkpoint to resume from")
         elif existing_run_files(self.out_dir):
             if not overwrite:
                 found = ", ".join(existing_run_files(self.out_dir))

@@ -24,6 +24,7 @@ from case_rl.core.safety_filter import FilterFns, FilterResult, safety_filter
 from case_rl.agents.base import check_observation
 from case_rl.agents.case.config import CASEConfig
 from case_rl.core.checks import all_finite
+from case_rl.config import ConfigError
 from case_rl.errors import TrainingDivergedError
 from case_rl.models.dynamics import (
     fit_stats, identity_stats, init_model, make_model_optimizer, model_nll, model_train,
@@ -183,7 +184,7 @@ def known_state_cost(cfg: CASEConfig):
     fn = get_spec(cfg.train.task).state_cost
     if fn is None:
         known = [n for n in task_names() if get_spec(n).state_cost is not None]
-        raise ValueError(f"model.cost_source=known: task {cfg.train.task!r} has no known "
+        raise ConfigError(f"model.cost_source=known: task {cfg.train.task!r} has no known "
                          f"cost function of the state; tasks that have one: "
                          f"{', '.join(known)}; otherwise use model.cost_source=learned")
     return fn
