@@ -24,22 +24,39 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def _cmd(out: Path, steps: int, resume: bool = False) -> list[str]:
+# tiny settings per algorithm for the kill tests (CASE's TINY, and two baselines: one
+# model-free, one model-based with its own decision-time mechanism)
+KILL_SETS = {
+    "case": TINY,
+    "sac-lag": ["critic.hidden_units=16", "actor.hidden_units=16", "critic.batch_size=16",
+                "train.start_learning_steps=60", "train.checkpoint_every=1"],
+    "recovery-rl": ["critic.hidden_units=16", "actor.hidden_units=16", "critic.batch_size=16",
+                    "train.start_learning_steps=60", "train.checkpoint_every=1",
+                    "model.hidden_units=16", "model.hidden_layers=2", "model.ensemble_size=2",
+                    "model.updates_per_episode=5", "recovery.samples=16",
+                    "recovery.elites=4", "recovery.warmup_episodes=1"],
+}
+
+
+def _cmd(out: Path, steps: int, resume: bool = False, algo: str = "case") -> list[str]:
     base = [sys.executable, "-m", "case_rl.cli", "train", "--quiet", "--steps", str(steps)]
     if resume:
         return base + ["--resume", str(out)]
-    return base + ["--out", str(out), "--seed", "3"] + sum((["--set", s] for s in TINY), [])
+    return base + ["--algo", algo, "--out", str(out), "--seed", "3"] + sum(
+        (["--set", s] for s in KILL_SETS[algo]), [])
 
 
 DETERMINISTIC = ["episode", "env_steps", "episode_return", "episode_cost", "violation_rate",
-                 "filter_rate", "lagrange_multiplier", "model_nll", "value_loss"]
+                 "filter_rate", "lagrange_multiplier", "model_nll", "value_loss",
+                 "safety_loss"]
 
 
-def test_sigkill_then_resume_matches_uninterrupted(tmp_path):
+@pytest.mark.parametrize("algo", list(KILL_SETS))
+def test_sigkill_then_resume_matches_uninterrupted(tmp_path, algo):
     steps = 600
     full, killed = tmp_path / "full", tmp_path / "killed"
-    subprocess.run(_cmd(full, steps), check=True, timeout=600)
-    proc = subprocess.Popen(_cmd(killed, steps))
+    subprocess.run(_cmd(full, steps, algo=algo), check=True, timeout=600)
+    proc = subprocess.Popen(_cmd(killed, steps, algo=algo))
     deadline = time.time() + 300
     while time.time() < deadline:  # kill once a checkpoint beyond episode 2 exists
         if (killed / "metrics.csv").exists() and len(_rows(killed)) >= 3:

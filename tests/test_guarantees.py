@@ -83,6 +83,7 @@ def test_same_seed_same_run_with_the_filter_acting(tmp_path):
     b = tiny_run(tmp_path / "b", steps=250, seed=5, extra=extra)
     ra, rb = _rows(a), _rows(b)
     assert any(float(r["filter_rate"]) > 0 for r in ra[1:]), "the filter never acted"
-    timing = {"wall_time", "time_acting", "time_model", "time_updates", "filter_latency_ms"}
+    timing = {"wall_time", "time_acting", "time_model", "time_updates", "filter_latency_ms",
+              "rss_mb"}  # measurements of the machine, not of the run
     strip = lambda rows: [{k: v for k, v in r.items() if k not in timing} for r in rows]  # noqa: E731
     assert strip(ra) == strip(rb)

@@ -191,3 +191,17 @@ def test_a_programming_error_keeps_its_traceback(monkeypatch):
     monkeypatch.setattr(cli, "cmd_tasks", broken)
     with pytest.raises(ZeroDivisionError):
         cli.main(["tasks"])
+
+
+def test_sweep_treats_a_run_with_a_cut_row_as_unfinished(small_run, tmp_path):
+    import shutil
+
+    from case_rl.experiments.sweep import run_status
+
+    run = tmp_path / "copy"
+    shutil.copytree(small_run, run)
+    assert run_status(run, 120) == "done"
+    text = (run / "metrics.csv").read_text()
+    last = text.rstrip("\n").rindex("\n") + 1
+    (run / "metrics.csv").write_text(text[: last + 2])  # the last row cut inside env_steps
+    assert run_status(run, 120) == "resume"  # its checkpoint restores the metrics

@@ -21,7 +21,11 @@ def run_status(run_dir: Path, total_steps: int) -> str:
     if (run_dir / "final_params.eqx").exists() and metrics.exists():
         with metrics.open() as f:
             rows = list(csv.DictReader(f))
-        if rows and int(rows[-1]["env_steps"]) >= total_steps:
+        try:
+            finished = bool(rows) and int(rows[-1]["env_steps"]) >= total_steps
+        except (TypeError, ValueError):  # a row cut short: resuming rewrites the metrics
+            finished = False
+        if finished:
             return "done"
     return "resume" if find(run_dir) is not None else "new"
 

@@ -6,6 +6,7 @@ TensorBoard events, ``checkpoint/`` (atomic, for resume) and ``final_params.eqx`
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -30,8 +31,19 @@ METRIC_COLUMNS = [
     "violation_rate", "filter_rate", "lagrange_multiplier", "wall_time",
     "time_acting", "time_model", "time_updates",
     "filter_latency_ms", "model_nll", "model_nll_heldout", "value_loss", "safety_loss",
-    "cost_return",
+    "cost_return", "rss_mb",
 ]
+
+
+def resident_mb() -> float:
+    """This process's resident memory now (Linux /proc; nan elsewhere): the run's memory
+    should stay flat once the buffer is full (docs/performance.md)."""
+    try:
+        with open("/proc/self/statm") as f:
+            pages = int(f.read().split()[1])
+        return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return float("nan")
 
 
 @dataclass
@@ -219,6 +231,7 @@ class Trainer:
             "episode_length": stats.episode_length, "violation_rate": stats.violation_rate,
             "filter_rate": stats.filter_rate, "wall_time": self.wall_time,
             "time_acting": stats.time_acting, "filter_latency_ms": stats.filter_latency_ms,
+            "rss_mb": resident_mb(),
         }
         for k in METRIC_COLUMNS:
             if k not in row:
