@@ -44,4 +44,4 @@ def tiny_runs(tmp_path_factory):
 def pytest_collection_modifyitems(items):
     """The learning runs take longest: collect them first, so that with two xdist workers
     (pyproject.toml) the rest of the suite runs beside them rather than before them."""
-    items.sort(key=lambda item: "test_learning.py" not in item.nodeid)
+    items.sort(key=lambda item: "test_learning" not in item.nodeid)

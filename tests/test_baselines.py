@@ -392,3 +392,12 @@ def test_a_diverging_baseline_stops_naming_the_part_and_keeps_its_checkpoint(tmp
         Trainer(cfg, tmp_path / "fresh", show_progress=False, tensorboard=False).train()
     assert (out / "checkpoint" / "agent.eqx").read_bytes() == before
     assert not (tmp_path / "fresh" / "final_params.eqx").exists()
+
+
+def test_bench_runs_for_a_baseline(capsys):
+    from case_rl.cli import main
+
+    assert main(["bench", "--algo", "td3-lag", "--repeats", "2", "--episodes", "0",
+                 "--set", "critic.hidden_units=16", "--set", "actor.hidden_units=16"]) == 0
+    out = capsys.readouterr().out
+    assert "td3-lag: decision" in out and "update after one 250-step episode" in out

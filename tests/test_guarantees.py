@@ -68,7 +68,9 @@ def test_baseline_decisions_are_finite_and_in_the_box(algo, sets):
     cfg = default_config(algo).with_overrides(sets + ["critic.hidden_units=16",
                                                       "actor.hidden_units=16"])
     agent = build_agent(cfg, 6, 2, get_spec("quad2d-stab"))
-    _check_batched(agent.decision(True), wide_states(2_000, 6), chunk=1_000)
+    # model-based decisions run a planner per state: fewer states, same property
+    n = 500 if algo in ("recovery-rl", "safe-loop") else 5_000
+    _check_batched(agent.decision(True), wide_states(n, 6), chunk=500)
 
 
 def _rows(d):

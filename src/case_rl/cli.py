@@ -205,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
 
     be = sub.add_parser("bench", help="time the filter decision and the update parts")
     be.add_argument("--task", default="quad2d-stab")
+    be.add_argument("--algo", default="case",
+                    help="algorithm or preset (CASE's bench is the detailed one)")
     be.add_argument("--repeats", type=int, default=50)
     be.add_argument("--set", action="append", metavar="KEY=VALUE")
     be.add_argument("--json", metavar="FILE", help="also write the tables as JSON")

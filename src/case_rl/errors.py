@@ -26,6 +26,10 @@ class EnvError(CaseRLError, ValueError):
     a non-binary cost, a space case-rl cannot learn on)."""
 
 
+class MissingCostError(EnvError, KeyError):
+    """An environment step or reset without ``info["cost"]``."""
+
+
 class EnvTypeError(CaseRLError, TypeError):
     """An object that is not an environment case-rl can wrap."""
 

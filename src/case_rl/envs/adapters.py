@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from case_rl.errors import EnvError, EnvTypeError
+from case_rl.errors import EnvError, EnvTypeError, MissingCostError
 
 
 def _binary(cost, binarize: bool, where: str) -> float:
@@ -68,7 +68,7 @@ class CostAdapter(gym.Wrapper):
             raise EnvError(f"step returned {len(out)} values; expected Gymnasium's 5 or "
                              "Safety-Gymnasium's 6")
         if "cost" not in info:
-            raise EnvError("the wrapped env reported no info['cost'] on step; a constrained "
+            raise MissingCostError("the wrapped env reported no info['cost'] on step; a constrained "
                            "task must report its cost every step (or wrap a dm_env with "
                            "cost_fn=...)")
         info["cost"] = _binary(info["cost"], self.binarize, "step")

@@ -8,7 +8,7 @@ from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
-from case_rl.errors import EnvError, TaskError
+from case_rl.errors import EnvError, MissingCostError, TaskError
 
 
 @dataclass(frozen=True)
@@ -124,7 +124,7 @@ class CostChecked(gym.Wrapper):
     @staticmethod
     def _check_cost(info: dict, where: str) -> float:
         if "cost" not in info:
-            raise EnvError(f"{where}: the env reported no info['cost']; a constrained task "
+            raise MissingCostError(f"{where}: the env reported no info['cost']; a constrained task "
                            "must report a cost (0.0 or 1.0) every step")
         cost = float(info["cost"])
         if cost not in (0.0, 1.0):

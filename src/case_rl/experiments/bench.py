@@ -199,7 +199,13 @@ def format_report(report: dict) -> str:
 
 
 def main(args) -> int:
-    report = run(args.task, args.repeats, args.set, args.episodes, args.scaling)
+    if getattr(args, "algo", "case") != "case":
+        from case_rl.experiments.bench_agents import run as run_agent
+
+        report = run_agent(args.algo, args.task, args.repeats, args.set or (),
+                           min(args.episodes, 2))
+    else:
+        report = run(args.task, args.repeats, args.set, args.episodes, args.scaling)
     print(format_report(report))
     if args.json:
         with open(args.json, "w") as f:

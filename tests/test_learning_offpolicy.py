@@ -1,4 +1,5 @@
-"""Each baseline learns on quad2d-stab at a small budget, seeds fixed.
+"""Each model-free baseline learns on quad2d-stab at a small budget, seeds fixed (the
+model-based ones: test_learning_model_based.py).
 
 Measured: return of the episodes after 1 500 env steps against those of the first 500
 (uniformly random actions until ``train.start_learning_steps`` = 1 000), seed 0, 2 000
@@ -33,8 +34,7 @@ def _returns(run_dir):
     return steps, ret
 
 
-THRESHOLD = {"sac-lag": 2.0, "sac-pid": 2.0, "td3-lag": 3.0, "td3-pid": 3.0,
-             "safe-loop-reduced": 3.0, "recovery-rl": 3.0}
+THRESHOLD = {"sac-lag": 2.0, "sac-pid": 2.0, "td3-lag": 3.0, "td3-pid": 3.0}
 
 
 @pytest.mark.parametrize("name", list(THRESHOLD))

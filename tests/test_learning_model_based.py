@@ -1,0 +1,50 @@
+"""Each model-based baseline learns on quad2d-stab at a small budget, seeds fixed (the
+model-free ones: test_learning_offpolicy.py; a file per group so that the two xdist
+workers share them).
+
+Measured: return of the episodes after 1 500 env steps against those of the first 500
+(uniformly random actions until ``train.start_learning_steps`` = 1 000), seed 0, 2 000
+steps, on this project's 2-core CPU (2026-12-15), measured ratios: sac-lag 4.2, sac-pid
+3.2, td3-lag 8.9, td3-pid 7.5, safe-loop-reduced 11.2, recovery-rl 12.9. Thresholds: 2x for
+the SAC pair (SAC learns slowest here: in the 6 000-step runs of docs/results.md its return
+is still rising), 3x for the rest. Only one machine kind was available to measure on, so
+the margin, not a second machine, carries the portability.
+LOOP (unconstrained) and Safe LOOP at the original budget share every code path with
+``safe-loop-reduced`` but the planner budget and the feasibility rule; their learning is in
+the quad2d comparison (docs/results.md), not here, to keep the suite short.
+"""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from case_rl.algos import default_config, resolve
+from case_rl.training.trainer import Trainer
+
+STEPS = 2000
+
+
+def _returns(run_dir):
+    with (run_dir / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    steps = np.array([int(r["env_steps"]) for r in rows])
+    ret = np.array([float(r["episode_return"]) for r in rows])
+    return steps, ret
+
+
+THRESHOLD = {"safe-loop-reduced": 3.0, "recovery-rl": 3.0}
+
+
+@pytest.mark.parametrize("name", list(THRESHOLD))
+def test_baseline_return_improves(tmp_path, name):
+    algo, sets = resolve(name)
+    cfg = default_config(algo).with_overrides(sets + [f"train.total_steps={STEPS}",
+                                                      "train.seed=0"])
+    Trainer(cfg, tmp_path / name, show_progress=False, tensorboard=False).train()
+    steps, ret = _returns(tmp_path / name)
+    early, late = ret[steps <= 500].mean(), ret[steps > 1500].mean()
+    print(f"{name}: first 500 steps {early:.1f}, after 1500 {late:.1f}, ratio {late / early:.1f}")
+    assert late > THRESHOLD[name] * early, (name, early, late)
