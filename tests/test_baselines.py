@@ -1,5 +1,5 @@
-"""The model-free baselines (SAC/TD3 x Lagrange/PID): their maths on hand-checkable cases,
-the trainer running each of them, and bit-exact resume."""
+"""The baselines: their maths on hand-checkable cases, the trainer running each of them,
+bit-exact resume, eval / export / report on their runs."""
 
 from __future__ import annotations
 
@@ -207,7 +207,8 @@ def test_q_risk_backup_by_hand():
     b = _batch()
     b["cost"] = jnp.array([1.0, 0.0, 0.0, 1.0, 0.0])
     y = RecoveryLosses(gamma_risk=0.5).cost_target(p, b, cfg)
-    np.testing.assert_allclose(y, [1.0, 0.2, 0.2, 1.0, 0.2], rtol=1e-6)
+    # c = 1: 1; c = 0: 0.5 * 0.4; the last transition is terminal: no risk after it
+    np.testing.assert_allclose(y, [1.0, 0.2, 0.2, 1.0, 0.0], rtol=1e-6)
 
 
 def _recovery_agent(eps_risk: float, risk_value: float):
@@ -220,7 +221,9 @@ def _recovery_agent(eps_risk: float, risk_value: float):
          f"recovery.eps_risk={eps_risk}", "train.start_learning_steps=0"])
     agent = build_agent(cfg, 6, 2, get_spec("quad2d-stab"))
     sac = agent.sac.params
-    agent.sac.params = eqx.tree_at(lambda p: p.qc, sac, constant_q([risk_value], sac.qc, 6, 2))
+    # both members of the twin Q_risk at the same value
+    agent.sac.params = eqx.tree_at(lambda p: p.qc, sac,
+                                   constant_q([risk_value, risk_value], sac.qc, 6, 2))
     return agent
 
 
@@ -401,3 +404,30 @@ def test_bench_runs_for_a_baseline(capsys):
                  "--set", "critic.hidden_units=16", "--set", "actor.hidden_units=16"]) == 0
     out = capsys.readouterr().out
     assert "td3-lag: decision" in out and "update after one 250-step episode" in out
+
+
+def test_sac_starts_with_unit_standard_deviation():
+    """OmniSafe's SAC actor starts with std ~ 1; the smooth log-std squash would otherwise
+    start it at exp(-9)."""
+    from case_rl.agents.sac_lag import losses
+    from case_rl.core.policy import _mean_logstd
+    from case_rl.models.dynamics import identity_stats
+
+    cfg = default_config("sac-lag")
+    actor = losses.init_actor(jax.random.PRNGKey(0), 6, 2, cfg)
+    _, log_std = _mean_logstd(actor, jnp.zeros((4, 6)), cfg.actor, identity_stats(6, 2))
+    np.testing.assert_allclose(log_std, 0.0, atol=0.05)
+
+
+def test_recovery_planner_is_warm_started_and_reset_per_episode():
+    agent = _recovery_agent(0.3, 0.9)  # always triggers
+    assert float(jnp.abs(agent.mean).sum()) == 0.0
+    agent.act(np.zeros(6), explore=False)
+    assert float(jnp.abs(agent.mean).sum()) > 0.0
+    agent.begin_episode()
+    assert float(jnp.abs(agent.mean).sum()) == 0.0
+
+
+def test_offpolicy_config_refuses_episode_warmup():
+    with pytest.raises(ConfigError, match="train.start_learning_steps instead"):
+        default_config("sac-lag").with_overrides(["train.warmup_episodes=3"])

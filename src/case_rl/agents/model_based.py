@@ -48,8 +48,8 @@ def member_rollouts(model: ModelState, obs, actions, key, cfg: ModelConfig, stat
     member: PETS' TS-infinity with one particle per member).
 
     ``actions``: [N, H, A]. Returns (last states [B, N, obs], rewards [B, N, H],
-    costs [B, N, H]); a cost is the task's I(s') when ``state_cost`` is given, else the
-    cost head's P(I(s') = 1)."""
+    costs [B, N, H], states [B, N, H, obs] at which each action is applied); a cost is the
+    task's I(s') when ``state_cost`` is given, else the cost head's P(I(s') = 1)."""
     b = cfg.ensemble_size
     n = actions.shape[0]
     s0 = jnp.broadcast_to(obs, (b, n) + obs.shape)
@@ -66,11 +66,13 @@ def member_rollouts(model: ModelState, obs, actions, key, cfg: ModelConfig, stat
             return nxt, pred.reward_mean, c
 
         nxt, r, c = eqx.filter_vmap(one)(model.net, states, noise)
-        return nxt, (r, c)
+        return nxt, (r, c, states)
 
     keys = jax.random.split(key, actions.shape[1])
-    last, (rewards, costs) = jax.lax.scan(step, s0, (jnp.swapaxes(actions, 0, 1), keys))
-    return last, jnp.moveaxis(rewards, 0, -1), jnp.moveaxis(costs, 0, -1)
+    last, (rewards, costs, states) = jax.lax.scan(step, s0,
+                                                  (jnp.swapaxes(actions, 0, 1), keys))
+    return (last, jnp.moveaxis(rewards, 0, -1), jnp.moveaxis(costs, 0, -1),
+            jnp.moveaxis(states, 0, 2))
 
 
 def actor_sequences(model: ModelState, obs, key, sample_action, horizon: int, count: int,
@@ -99,7 +101,7 @@ class ModelBasedSAC:
     ``opt_states`` and ``key`` gather both, for checkpoints."""
 
     def __init__(self, cfg, obs_dim: int, act_dim: int, episode_steps: int, losses,
-                 task_actions: str = "act"):
+                 task_actions: str = "act", cost_members: int = 1):
         from case_rl.agents.offpolicy import OffPolicyAgent
         from case_rl.agents.offpolicy_config import LagrangeConfig
         from case_rl.agents.sac_lag.config import SACLagConfig
@@ -112,7 +114,7 @@ class ModelBasedSAC:
                                lagrange=LagrangeConfig(multiplier_init=0.0,
                                                        warmup_steps=2**31 - 1))
         self.sac = OffPolicyAgent(sac_cfg, obs_dim, act_dim, episode_steps, losses,
-                                  task_actions, key=k_sac)
+                                  task_actions, key=k_sac, cost_members=cost_members)
         self.model = ModelState(init_model(k_model, obs_dim, act_dim, cfg.model),
                                 identity_stats(obs_dim, act_dim))
         self.model_opt = make_model_optimizer(cfg.model).init(

@@ -181,7 +181,8 @@ class OffPolicyAgent:
     buffer_members = 1  # no bootstrap weights
 
     def __init__(self, cfg, obs_dim: int, act_dim: int, episode_steps: int,
-                 losses: ModuleType, task_actions: str = "act", key=None):
+                 losses: ModuleType, task_actions: str = "act", key=None,
+                 cost_members: int = 1):
         """``task_actions="policy_act"``: the reward critic and actor learn from the task
         policy's proposals, the cost critic from the applied actions (Recovery RL)."""
         self.cfg, self.obs_dim, self.act_dim, self.losses = cfg, obs_dim, act_dim, losses
@@ -193,7 +194,8 @@ class OffPolicyAgent:
         c = cfg.critic
         actor = losses.init_actor(k_a, obs_dim, act_dim, cfg)
         q = init_q(k_q, 2, obs_dim, act_dim, c.hidden_units, c.hidden_layers, c.activation)
-        qc = init_q(k_c, 1, obs_dim, act_dim, c.hidden_units, c.hidden_layers, c.activation)
+        qc = init_q(k_c, cost_members, obs_dim, act_dim, c.hidden_units, c.hidden_layers,
+                    c.activation)
         lc = cfg.lagrange
         mult = pid_init(lc.multiplier_init, lc.d_delay) if hasattr(lc, "kp") else \
             lagrange_init(lc.multiplier_init, lc.learning_rate)
@@ -284,6 +286,11 @@ class OffPolicyAgent:
 
 def make_agent_with(losses: ModuleType):
     def make_agent(cfg, obs_dim: int, act_dim: int, spec) -> OffPolicyAgent:
-        return OffPolicyAgent(cfg, obs_dim, act_dim, spec.episode_steps, losses)
+        return OffPolicyAgent(cfg, obs_dim, act_dim, episode_length(cfg, spec), losses)
 
     return make_agent
+
+
+def episode_length(cfg, spec) -> int:
+    """The episode length the cost limit (per 1 000 steps) is scaled to: the run's cap."""
+    return int(cfg.train.max_episode_steps or spec.episode_steps)

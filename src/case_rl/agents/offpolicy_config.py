@@ -100,3 +100,9 @@ class OffPolicyTrainConfig(TrainConfig):
         _positive(self, "updates_per_step")
         if self.start_learning_steps < 0:
             raise ConfigError("train.start_learning_steps must be >= 0")
+        if self.warmup_episodes > 1:
+            # these agents count env steps and episode costs in update(): every episode
+            # must reach it; their warm-up is train.start_learning_steps
+            raise ConfigError(f"train.warmup_episodes must be 0 or 1 for this algorithm, got "
+                              f"{self.warmup_episodes}; delay learning with "
+                              "train.start_learning_steps instead")

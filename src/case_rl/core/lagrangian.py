@@ -52,8 +52,9 @@ class PIDState(NamedTuple):
 def pid_init(init: float, delay: int) -> PIDState:
     z = jnp.zeros((), jnp.float32)
     # the deque starts as [0.0]: one filled entry
+    # lambda itself is 0 until the first update (OmniSafe's _cost_penalty); ``init`` seeds I
     return PIDState(jnp.asarray(init, jnp.float32), z, z, jnp.zeros((delay,), jnp.float32),
-                    jnp.asarray(1, jnp.int32), jnp.asarray(init, jnp.float32))
+                    jnp.asarray(1, jnp.int32), z)
 
 
 class PIDGains(NamedTuple):

@@ -35,7 +35,8 @@ def loop_plan(sac, model, obs, mean, key, cfg, state_cost):
                            cfg.planner.actor_candidates, cfg.model)
 
     def evaluate(actions, k):
-        last, rewards, costs = member_rollouts(model, obs, actions, k, cfg.model, state_cost)
+        last, rewards, costs, _ = member_rollouts(model, obs, actions, k, cfg.model,
+                                                  state_cost)
         b, n = last.shape[:2]
         flat = last.reshape((b * n, -1))
         terminal = q_values(sac.q, flat, sac_losses.mean_action(sac.actor, flat, cfg)).min(0)

@@ -18,7 +18,7 @@ class SACActorConfig:
     hidden_layers: int = 2
     hidden_units: int = 256
     activation: Activation = "relu"
-    learning_rate: float = 3e-4
+    learning_rate: float = 3e-4  # SACPID.yaml: 1e-4 (SACPIDConfig)
     alpha: float = 0.2  # entropy temperature (OmniSafe: auto_alpha off)
     min_log_std: float = -20.0
     max_log_std: float = 2.0
@@ -44,7 +44,7 @@ class SACLagConfig(Config):
 @dataclass(frozen=True)
 class SACPIDConfig(Config):
     ALGO: ClassVar[str] = "sac-pid"
-    actor: SACActorConfig = field(default_factory=SACActorConfig)
+    actor: SACActorConfig = field(default_factory=lambda: SACActorConfig(learning_rate=1e-4))
     critic: QCriticConfig = field(default_factory=QCriticConfig)
     lagrange: PIDConfig = field(default_factory=PIDConfig)
     train: OffPolicyTrainConfig = field(default_factory=OffPolicyTrainConfig)

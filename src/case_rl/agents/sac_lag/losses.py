@@ -7,8 +7,10 @@
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from case_rl.core.policy import init_policy, policy_mean_action, policy_sample
 from case_rl.core.q_critics import bellman_target, clipped_double_q, q_values
@@ -20,7 +22,15 @@ def _stats(obs_dim: int):
 
 
 def init_actor(key, obs_dim: int, act_dim: int, cfg):
-    return init_policy(key, obs_dim, act_dim, cfg.actor)
+    """The squashed Gaussian with its log-std starting at 0 (std 1), as OmniSafe's actor
+    starts (its raw log-std output, near 0, is clamped, not squashed): the smooth squash
+    of core/policy.py maps a raw 0 to the middle of [min, max], -9 for SAC's [-20, 2], i.e.
+    an almost deterministic start. The log-std half of the last bias offsets that."""
+    actor = init_policy(key, obs_dim, act_dim, cfg.actor)
+    lo, hi = cfg.actor.min_log_std, cfg.actor.max_log_std
+    raw0 = float(np.arctanh(np.clip(2.0 * (0.0 - lo) / (hi - lo) - 1.0, -0.999, 0.999)))
+    bias = actor.layers[-1].bias.at[act_dim:].set(raw0)
+    return eqx.tree_at(lambda m: m.layers[-1].bias, actor, bias)
 
 
 def explore_action(actor, obs, key, cfg):
