@@ -51,7 +51,7 @@ def main() -> None:
     ax.plot(steps, rss)
     ax.axvline(args.capacity, color="grey", ls="--", label="buffer full")
     ax.set_xlabel("env steps")
-    ax.set_ylabel("resident memory (MB)")
+    ax.set_ylabel("anonymous resident memory (MB)")
     ax.set_title(f"sac-lag, point env, buffer {args.capacity}")
     ax.legend()
     fig.tight_layout()

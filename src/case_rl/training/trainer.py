@@ -6,7 +6,6 @@ TensorBoard events, ``checkpoint/`` (atomic, for resume) and ``final_params.eqx`
 
 from __future__ import annotations
 
-import os
 import signal
 import sys
 import threading
@@ -36,14 +35,17 @@ METRIC_COLUMNS = [
 
 
 def resident_mb() -> float:
-    """This process's resident memory now (Linux /proc; nan elsewhere): the run's memory
-    should stay flat once the buffer is full (docs/performance.md)."""
+    """This process's anonymous resident memory now (Linux ``RssAnon``: heap, buffers,
+    arrays; not the shared libraries' file pages, which the kernel may drop and reload at
+    will), nan elsewhere: it should stay flat once the buffer is full (docs/performance.md)."""
     try:
-        with open("/proc/self/statm") as f:
-            pages = int(f.read().split()[1])
-        return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("RssAnon:"):
+                    return int(line.split()[1]) / 1024.0  # kB
     except (OSError, ValueError, IndexError):
-        return float("nan")
+        pass
+    return float("nan")
 
 
 @dataclass
