@@ -431,3 +431,18 @@ def test_recovery_planner_is_warm_started_and_reset_per_episode():
 def test_offpolicy_config_refuses_episode_warmup():
     with pytest.raises(ConfigError, match="train.start_learning_steps instead"):
         default_config("sac-lag").with_overrides(["train.warmup_episodes=3"])
+
+
+def test_report_names_a_preset_run_by_its_preset(tmp_path):
+    from case_rl.experiments.analysis import load_run
+
+    sets = TINY_OFF + MODEL_BASED_TINY + ["planner.samples=16", "planner.min_feasible=4",
+                                          "train.total_steps=60"]
+    runs = {}
+    for name, extra in (("safe-loop", []), ("safe-loop-reduced",
+                                            ["planner.iterations=2", "planner.samples=50"])):
+        cfg = default_config("safe-loop").with_overrides(sets + extra)
+        runs[name] = Trainer(cfg, tmp_path / name, show_progress=False,
+                             tensorboard=False).train()
+    assert load_run(runs["safe-loop"])["method"] == "safe-loop"
+    assert load_run(runs["safe-loop-reduced"])["method"] == "safe-loop-reduced"

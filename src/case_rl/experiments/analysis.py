@@ -8,8 +8,8 @@
   rate and total violations, each as a mean with a Student-t 95 % interval over seeds.
 - ``plot_episode``: the filter telemetry of one evaluation episode.
 
-A run's method is its algorithm (``config.json``'s ``algo``) plus the CASE
-ablation switches it changes from the defaults, e.g. ``case[filter.enabled=false]``.
+A run's method is its algorithm (``config.json``'s ``algo``) or the preset it matches
+(``safe-loop-reduced``), plus the CASE ablation switches it changes from the defaults, e.g. ``case[filter.enabled=false]``.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def load_run(run_dir: str | Path) -> dict:
     raw, default = cfg.to_dict(), default_config(cfg.ALGO).to_dict()
     changed = [f"{k}={_fmt(_get(raw, k))}" for k in ABLATION_KEYS
                if _get(raw, k) != _get(default, k)]
-    method = cfg.ALGO
+    method = preset_name(cfg, raw)
     if changed:
         method += "[" + ",".join(changed) + "]"
     path = run_dir / "metrics.csv"
@@ -74,6 +74,22 @@ def load_run(run_dir: str | Path) -> dict:
             "seed": cfg.train.seed, "env_steps": col("env_steps"),
             "episode_return": col("episode_return"), "episode_cost": col("episode_cost"),
             "violation_rate": col("violation_rate"), "wall_time": col("wall_time")}
+
+
+def preset_name(cfg, raw: dict) -> str:
+    """The run's algorithm, or the name of the preset it was run as (``safe-loop-reduced``,
+    ``case-paper-filter``: presets that change keys other than the ablation switches, which
+    the method name spells out instead)."""
+    from case_rl.algos import PRESETS, default_config
+
+    for name, (algo, sets) in PRESETS.items():
+        keys = [s.split("=", 1)[0] for s in sets]
+        if algo != cfg.ALGO or any(k in ABLATION_KEYS for k in keys):
+            continue
+        want = default_config(algo).with_overrides(sets).to_dict()
+        if all(_get(raw, k) == _get(want, k) for k in keys):
+            return name
+    return cfg.ALGO
 
 
 def _save(fig, out) -> list[Path]:
