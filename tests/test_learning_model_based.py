@@ -4,11 +4,12 @@ workers share them).
 
 Measured: return of the episodes after 1 500 env steps against those of the first 500
 (uniformly random actions until ``train.start_learning_steps`` = 1 000), seed 0, 2 000
-steps, on this project's 2-core CPU (2026-12-15), measured ratios: sac-lag 4.2, sac-pid
-3.2, td3-lag 8.9, td3-pid 7.5, safe-loop-reduced 11.2, recovery-rl 12.9. Thresholds: 2x for
-the SAC pair (SAC learns slowest here: in the 6 000-step runs of docs/results.md its return
-is still rising), 3x for the rest. Only one machine kind was available to measure on, so
-the margin, not a second machine, carries the portability.
+steps, on this project's 2-core CPU (2026-12-15), measured ratios: sac-lag 6.8, sac-pid
+9.2, td3-lag 8.9, td3-pid 7.5, safe-loop-reduced 18.3, recovery-rl 19.7. Threshold 3x for
+every one (the SAC family measured 4.2x and 3.2x before its log-std started at 0, which
+this test would have let pass at 2x; at 3x sac-pid's 3.2 was too close to keep). Only one
+machine kind was available to measure on, so the margin, not a second machine, carries
+the portability.
 LOOP (unconstrained) and Safe LOOP at the original budget share every code path with
 ``safe-loop-reduced`` but the planner budget and the feasibility rule; their learning is in
 the quad2d comparison (docs/results.md), not here, to keep the suite short.
