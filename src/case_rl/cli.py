@@ -59,8 +59,8 @@ def cmd_train(args) -> int:
         try:
             import wandb  # noqa: F401
         except ImportError:
-            raise MissingDependencyError("--wandb needs Weights & Biases: pip install wandb (it is not "
-                              "a dependency of case-rl)") from None
+            raise MissingDependencyError("--wandb needs Weights & Biases: pip install wandb "
+                                         "(it is not a dependency of case-rl)") from None
     trainer = Trainer(cfg, out, show_progress=not args.quiet, wandb=args.wandb)
     trainer.train(resume=bool(args.resume), overwrite=args.overwrite)
     print(f"run directory: {out}")

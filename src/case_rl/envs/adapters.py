@@ -68,7 +68,8 @@ class CostAdapter(gym.Wrapper):
             raise EnvError(f"step returned {len(out)} values; expected Gymnasium's 5 or "
                              "Safety-Gymnasium's 6")
         if "cost" not in info:
-            raise MissingCostError("the wrapped env reported no info['cost'] on step; a constrained "
+            raise MissingCostError("the wrapped env reported no info['cost'] on step; a "
+                                   "constrained "
                            "task must report its cost every step (or wrap a dm_env with "
                            "cost_fn=...)")
         info["cost"] = _binary(info["cost"], self.binarize, "step")

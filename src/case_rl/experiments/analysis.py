@@ -8,8 +8,9 @@
   rate and total violations, each as a mean with a Student-t 95 % interval over seeds.
 - ``plot_episode``: the filter telemetry of one evaluation episode.
 
-A run's method is its algorithm (``config.json``'s ``algo``) or the preset it matches
-(``safe-loop-reduced``), plus the CASE ablation switches it changes from the defaults, e.g. ``case[filter.enabled=false]``.
+A run's method is its algorithm (``config.json``'s ``algo``) or the preset it
+matches (``safe-loop-reduced``), plus the CASE ablation switches it changes from the
+defaults, e.g. ``case[filter.enabled=false]``.
 """
 
 from __future__ import annotations

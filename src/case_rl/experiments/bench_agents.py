@@ -16,16 +16,7 @@ import numpy as np
 from case_rl.algos import build_agent, default_config, resolve
 from case_rl.data.replay import ReplayBuffer
 from case_rl.envs import get_spec, make
-
-
-def _median_ms(fn, repeats: int) -> tuple[float, float]:
-    fn()  # compile
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times) * 1e3), float(np.percentile(times, 90) * 1e3)
+from case_rl.experiments.bench import _median_ms
 
 
 def _row(what, median, p90):

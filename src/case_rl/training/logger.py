@@ -25,7 +25,7 @@ def _upgrade(row: dict) -> dict:
 class RunLogger:
     def __init__(self, out_dir: Path, columns: list[str], cfg, tensorboard: bool,
                  resume_rows: int = 0, wandb: bool = False):
-        self.out_dir, self.columns = Path(out_dir), columns
+        self.out_dir, self.columns, self.cfg = Path(out_dir), columns, cfg
         (self.out_dir / "config.json").write_text(cfg.to_json())
         path = self.out_dir / "metrics.csv"
         rows = []
@@ -66,7 +66,7 @@ class RunLogger:
             self._wandb.finish()
 
     def progress(self, total: int, done: int, enabled: bool) -> "EpisodeProgress":
-        return EpisodeProgress(total, done, enabled)
+        return EpisodeProgress(total, done, enabled, getattr(self.cfg, "ALGO", "") or "run")
 
 
 def _start_wandb(out_dir: Path, cfg):
@@ -75,8 +75,8 @@ def _start_wandb(out_dir: Path, cfg):
     try:
         import wandb
     except ImportError:
-        raise MissingDependencyError("--wandb needs Weights & Biases: pip install wandb (it is not a "
-                          "dependency of case-rl)") from None
+        raise MissingDependencyError("--wandb needs Weights & Biases: pip install wandb (it "
+                                     "is not a dependency of case-rl)") from None
     id_file = out_dir / "wandb_id"
     run_id = id_file.read_text().strip() if id_file.exists() else wandb.util.generate_id()
     id_file.write_text(run_id)
@@ -87,10 +87,11 @@ def _start_wandb(out_dir: Path, cfg):
 class EpisodeProgress:
     """Live bar: episode, return, violation rate, filter trigger rate, lambda."""
 
-    def __init__(self, total: int, done: int, enabled: bool):
+    def __init__(self, total: int, done: int, enabled: bool, label: str = "case"):
         self.enabled = enabled
         self.bar = Progress(
-            TextColumn("[bold]CASE"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
+            TextColumn(f"[bold]{label}"), BarColumn(),
+            TextColumn("{task.completed}/{task.total} steps"),
             TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn(),
             disable=not enabled)
         self.task = self.bar.add_task("train", total=total, completed=done, info="")
@@ -104,8 +105,9 @@ class EpisodeProgress:
 
     def advance(self, row: dict) -> None:
         info = (f"ep {row['episode']} | return {row['episode_return']:.1f} | "
-                f"viol {100 * row['violation_rate']:.1f}% | filter {100 * row['filter_rate']:.1f}% | "
-                + (f"lambda {lam:.3f}" if isinstance(lam := row["lagrange_multiplier"], float)
-                   else "no lambda"))
+                f"viol {100 * row['violation_rate']:.1f}% | "
+                f"filter {100 * row['filter_rate']:.1f}% | "
+                + (f"lambda {lam:.3f}"
+                   if isinstance(lam := row["lagrange_multiplier"], float) else "no lambda"))
         self.bar.update(self.task, completed=min(row["env_steps"], self.bar.tasks[0].total),
                         info=info)

@@ -3,7 +3,8 @@
 - reward critics: y = r + gamma (1 - d) min_j Q'_j(s', a'),
   a' = clip(mu'(s') + clip(N(0, sigma), -c, c), -1, 1)   (target policy smoothing)
 - cost critic: y_c = c + gamma (1 - d) Q'_c(s', mu(s'))
-- actor (every ``policy_delay`` critic updates): E[-Q_1(s, mu(s)) + lambda Q_c(s, mu(s))] / (1 + lambda)
+- actor (every ``policy_delay`` critic updates):
+  E[-Q_1(s, mu(s)) + lambda Q_c(s, mu(s))] / (1 + lambda)
 - exploration: clip(mu(s) + N(0, sigma_explore), -1, 1)
 """
 
