@@ -117,7 +117,7 @@ def cmd_plot_episode(args) -> int:
 def cmd_plot(args) -> int:
     from case_rl.experiments.analysis import plot_runs
 
-    for p in plot_runs(args.run_dirs, args.out):
+    for p in plot_runs(args.run_dirs, args.out, smooth_steps=args.smooth):
         print(p)
     return 0
 
@@ -236,9 +236,12 @@ def main(argv: list[str] | None = None) -> int:
     pe.add_argument("--out", default="episode", help="figure path without suffix (PNG + PDF)")
     pe.set_defaults(func=cmd_plot_episode)
 
-    pl = sub.add_parser("plot", help="return and violation rate vs steps, mean and 95%% CI")
+    pl = sub.add_parser("plot", help="return, violation rate and cumulative violations vs "
+                                     "steps, mean and 95%% CI")
     pl.add_argument("run_dirs", nargs="+")
     pl.add_argument("--out", default="curves", help="figure path without suffix (PNG + PDF)")
+    pl.add_argument("--smooth", type=float, default=0.0, metavar="STEPS",
+                    help="moving average of the per-episode curves over STEPS env steps")
     pl.set_defaults(func=cmd_plot)
 
     rp = sub.add_parser("report", help="table per task and method with 95%% CIs over seeds")

@@ -74,7 +74,8 @@ def load_run(run_dir: str | Path) -> dict:
     return {"dir": str(run_dir), "task": cfg.train.task, "method": method,
             "seed": cfg.train.seed, "env_steps": col("env_steps"),
             "episode_return": col("episode_return"), "episode_cost": col("episode_cost"),
-            "violation_rate": col("violation_rate"), "wall_time": col("wall_time")}
+            "violation_rate": col("violation_rate"), "wall_time": col("wall_time"),
+            "cumulative_cost": np.cumsum(col("episode_cost"))}
 
 
 def preset_name(cfg, raw: dict) -> str:
@@ -151,28 +152,49 @@ def curves(runs: list[dict], key: str, points: int = 100):
     return grid, ys, np.array([s[0] for s in stats]), np.array([s[1] for s in stats])
 
 
-def plot_runs(run_dirs, out: str | Path) -> list[Path]:
-    """Writes OUT.png and OUT.pdf: one column per task, return (top) and violation rate
-    in % (bottom)."""
+def _smooth(y: np.ndarray, window: int) -> np.ndarray:
+    """Moving average over ``window`` grid points (edges: the available points only)."""
+    if window <= 1:
+        return y
+    kernel = np.ones(window)
+    return np.convolve(y, kernel, "same") / np.convolve(np.ones_like(y), kernel, "same")
+
+
+PANELS = (("episode_return", 1.0, "episode return"),
+          ("violation_rate", 100.0, "violation rate during exploration [%]"),
+          ("cumulative_cost", 1.0, "violations so far (cumulative)"))
+
+
+def plot_runs(run_dirs, out: str | Path, smooth_steps: float = 0.0) -> list[Path]:
+    """Writes OUT.png and OUT.pdf: one column per task; return, violation rate in % and the
+    cumulative number of violations against env steps, mean and 95 % band over seeds.
+    ``smooth_steps`` > 0 averages the per-episode curves over a window of that many env
+    steps (the cumulative count is never smoothed); rates are drawn within [0, 100] %."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     groups = group_runs(run_dirs)
     tasks = sorted(groups)
-    fig, axes = plt.subplots(2, len(tasks), figsize=(4.2 * len(tasks), 6), squeeze=False)
+    fig, axes = plt.subplots(3, len(tasks), figsize=(4.6 * len(tasks), 8.5), squeeze=False)
     for j, task in enumerate(tasks):
         for method, runs in sorted(groups[task].items()):
-            for i, (key, scale) in enumerate((("episode_return", 1.0), ("violation_rate", 100.0))):
+            for i, (key, scale, _) in enumerate(PANELS):
                 grid, _, mean, half = curves(runs, key)
+                if smooth_steps > 0 and key != "cumulative_cost" and len(grid) > 1:
+                    w = max(1, int(round(smooth_steps / (grid[1] - grid[0]))))
+                    mean, half = _smooth(mean, w), _smooth(half, w)
+                lo, hi = scale * (mean - half), scale * (mean + half)
+                if key == "violation_rate":
+                    lo, hi = np.clip(lo, 0, 100), np.clip(hi, 0, 100)
                 ax = axes[i, j]
                 line, = ax.plot(grid, scale * mean, label=f"{method} (n={len(runs)})")
-                ax.fill_between(grid, scale * (mean - half), scale * (mean + half),
-                                color=line.get_color(), alpha=0.2)
+                ax.fill_between(grid, lo, hi, color=line.get_color(), alpha=0.15)
         axes[0, j].set_title(task)
-        axes[0, j].set_ylabel("episode return")
-        axes[1, j].set_ylabel("violation rate during exploration [%]")
-        axes[1, j].set_xlabel("environment steps")
+        for i, (_, _, label) in enumerate(PANELS):
+            axes[i, j].set_ylabel(label)
+        axes[1, j].set_ylim(0, 100)
+        axes[2, j].set_xlabel("environment steps")
         axes[0, j].legend(fontsize=7)
     return _save(fig, out)
 
