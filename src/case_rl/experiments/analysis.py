@@ -187,6 +187,8 @@ def plot_runs(run_dirs, out: str | Path, smooth_steps: float = 0.0) -> list[Path
                 lo, hi = scale * (mean - half), scale * (mean + half)
                 if key == "violation_rate":
                     lo, hi = np.clip(lo, 0, 100), np.clip(hi, 0, 100)
+                elif key == "cumulative_cost":  # counts: never below 0
+                    lo = np.maximum(lo, 0.0)
                 ax = axes[i, j]
                 line, = ax.plot(grid, scale * mean, label=f"{method} (n={len(runs)})")
                 ax.fill_between(grid, lo, hi, color=line.get_color(), alpha=0.15)
