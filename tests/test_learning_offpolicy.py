@@ -10,8 +10,9 @@ this test would have let pass at 2x; at 3x sac-pid's 3.2 was too close to keep).
 machine kind was available to measure on, so the margin, not a second machine, carries
 the portability.
 LOOP (unconstrained) and Safe LOOP at the original budget share every code path with
-``safe-loop-reduced`` but the planner budget and the feasibility rule; their learning is in
-the quad2d comparison (docs/results.md), not here, to keep the suite short.
+``safe-loop-reduced`` but the planner budget (and, for LOOP, the feasibility rule); their
+learning was not measured (docs/results.md says so), and is not tested here, to keep the
+suite short.
 """
 
 from __future__ import annotations
