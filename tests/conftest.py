@@ -45,3 +45,27 @@ def pytest_collection_modifyitems(items):
     """The learning runs take longest: collect them first, so that with two xdist workers
     (pyproject.toml) the rest of the suite runs beside them rather than before them."""
     items.sort(key=lambda item: "test_learning" not in item.nodeid)
+
+
+def baseline_learning(name: str, out, steps: int = 2000, seed: int = 0):
+    """Train algorithm or preset ``name`` on quad2d-stab at its defaults; (mean return of the
+    episodes in the first quarter of the budget, mean return after three quarters): the
+    learning tests of the baselines compare the two."""
+    import csv
+
+    import numpy as np
+
+    from case_rl.algos import default_config, resolve
+
+    algo, sets = resolve(name)
+    cfg = default_config(algo).with_overrides(sets + [f"train.total_steps={steps}",
+                                                      f"train.seed={seed}"])
+    Trainer(cfg, out, show_progress=False, tensorboard=False).train()
+    with (out / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    at = np.array([int(r["env_steps"]) for r in rows])
+    ret = np.array([float(r["episode_return"]) for r in rows])
+    early, late = ret[at <= steps // 4].mean(), ret[at > 3 * steps // 4].mean()
+    print(f"{name}: first {steps // 4} steps {early:.1f}, after {3 * steps // 4} {late:.1f}, "
+          f"ratio {late / early:.1f}")
+    return early, late

@@ -18,35 +18,14 @@ suite short.
 
 from __future__ import annotations
 
-import csv
-
-import numpy as np
 import pytest
 
-from case_rl.algos import default_config, resolve
-from case_rl.training.trainer import Trainer
-
-STEPS = 2000
-
-
-def _returns(run_dir):
-    with (run_dir / "metrics.csv").open() as f:
-        rows = list(csv.DictReader(f))
-    steps = np.array([int(r["env_steps"]) for r in rows])
-    ret = np.array([float(r["episode_return"]) for r in rows])
-    return steps, ret
-
+from conftest import baseline_learning
 
 THRESHOLD = {"safe-loop-reduced": 3.0, "recovery-rl": 3.0}
 
 
 @pytest.mark.parametrize("name", list(THRESHOLD))
 def test_baseline_return_improves(tmp_path, name):
-    algo, sets = resolve(name)
-    cfg = default_config(algo).with_overrides(sets + [f"train.total_steps={STEPS}",
-                                                      "train.seed=0"])
-    Trainer(cfg, tmp_path / name, show_progress=False, tensorboard=False).train()
-    steps, ret = _returns(tmp_path / name)
-    early, late = ret[steps <= 500].mean(), ret[steps > 1500].mean()
-    print(f"{name}: first 500 steps {early:.1f}, after 1500 {late:.1f}, ratio {late / early:.1f}")
+    early, late = baseline_learning(name, tmp_path / name)
     assert late > THRESHOLD[name] * early, (name, early, late)
