@@ -12,8 +12,8 @@ machine kind was available to measure on, so the margin, not a second machine, c
 the portability.
 LOOP (unconstrained) and Safe LOOP at the original budget share every code path with
 ``safe-loop-reduced`` but the planner budget (and, for LOOP, the feasibility rule); their
-learning was not measured (docs/results.md says so), and is not tested here, to keep the
-suite short.
+learning is in the quad2d comparison of docs/results.md (3 seeds, 6 000 steps), not tested
+here, to keep the suite short.
 """
 
 from __future__ import annotations
