@@ -74,5 +74,46 @@ def test_bootstrap_weights_zero_out_a_member():
     w_first = w_both.copy()
     w_first[1] = 0.0  # member 1 sees none of these transitions
     g_first = eqx.filter_grad(lambda n: model_nll(n, stats, batch, w_first, cfg))(net)
-    leaf = np.asarray(g_first.layers[0].weight)
-    assert np.abs(leaf[1]).max() == 0.0 and np.abs(leaf[0]).max() > 0.0
+    for net_grad in (g_first.dynamics, g_first.classifier):
+        leaf = np.asarray(net_grad.layers[0].weight)
+        assert np.abs(leaf[1]).max() == 0.0 and np.abs(leaf[0]).max() > 0.0
+
+
+def _slow_cart(rng, n):
+    """A slow, almost deterministic system (a cart at dt = 0.01, as rwrl-cartpole): the
+    Gaussian NLL's learned variance goes small and its gradients large. The cost is a
+    step in the next position, |x'| >= 0.6 (the slider constraint)."""
+    x, v, a = (rng.uniform(-lim, lim, (n, 1)) for lim in (1.0, 2.0, 1.0))
+    nxt = np.concatenate([x + 0.01 * v, v + 0.1 * a], 1) + 1e-4 * rng.standard_normal((n, 2))
+    return {"obs": np.concatenate([x, v], 1).astype(np.float32),
+            "act": a.astype(np.float32), "next_obs": nxt.astype(np.float32),
+            "reward": np.zeros(n, np.float32),
+            "cost": (np.abs(nxt[:, 0]) >= 0.6).astype(np.float32),
+            "terminated": np.zeros(n, np.float32)}
+
+
+def _cost_bce(classifier_layers: int) -> float:
+    rng = np.random.default_rng(0)
+    cfg = ModelConfig(ensemble_size=2, hidden_layers=2, hidden_units=64, batch_size=128,
+                      **({} if classifier_layers is None
+                         else {"classifier_layers": classifier_layers}))
+    data = _slow_cart(rng, 4000)
+    stats = fit_stats(data["obs"], data["act"], data["next_obs"], data["reward"])
+    net = init_model(jax.random.PRNGKey(0), 2, 1, cfg)
+    opt_state = make_model_optimizer(cfg).init(eqx.filter(net, eqx.is_array))
+    idx = rng.integers(0, 4000, (600, 2, 128))
+    net, _, _ = model_train(net, opt_state, stats, {k: v[idx] for k, v in data.items()},
+                            np.ones((600, 2, 128), np.float32), cfg)
+    test = _slow_cart(rng, 1000)
+    logit = np.asarray(predict_member(member(net, 0), stats, test["obs"], test["act"],
+                                      cfg).cost_logit)
+    p, c = 1.0 / (1.0 + np.exp(-logit)), test["cost"]
+    return float(-np.mean(c * np.log(p + 1e-7) + (1 - c) * np.log(1 - p + 1e-7)))
+
+
+def test_cost_head_learns_a_step_beside_near_deterministic_dynamics():
+    """The rwrl-cartpole defect: with the Bernoulli heads on the dynamics network the
+    cost head did not learn |x'| >= 0.6 (measured BCE 0.67 after 600 steps, worse than
+    the base rate's 0.5); the default's own classifier learns it (0.08)."""
+    assert _cost_bce(None) < 0.15  # the default layout
+    assert _cost_bce(0) > 0.3  # the shared layout, for contrast: the reason for the default

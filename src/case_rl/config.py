@@ -43,10 +43,18 @@ class ModelConfig:
     # not in paper: "learned" = the cost head's P(I(s') = 1) in imagination (the paper);
     # "known" = the task's own cost function of the state (TaskSpec.state_cost)
     cost_source: Literal["learned", "known"] = "learned"
+    # not in paper: hidden layers of each member's own network for the Bernoulli heads
+    # (cost I, termination d); 0 = heads on the dynamics network (the layout before
+    # 2026-12-15). Shared heads starve: the Gaussian NLL's gradients own the trunk
+    # (docs/configuration.md, "The cost classifier").
+    classifier_layers: int = 2
 
     def validate(self) -> None:
         _positive(self, "ensemble_size", "hidden_layers", "hidden_units", "batch_size",
                   "updates_per_episode", "learning_rate")
+        if self.classifier_layers < 0:
+            raise ConfigError("model.classifier_layers must be >= 0 (0 = cost and "
+                              "termination heads on the dynamics network)")
         if not self.min_logvar < self.max_logvar:
             raise ConfigError("model.min_logvar must be < model.max_logvar")
 
@@ -143,6 +151,10 @@ class Config:
     def from_dict(cls, d: dict[str, Any]):
         d = dict(d)
         algo = d.pop("algo", cls.ALGO)  # a run written before algorithms were named: CASE
+        model = d.get("model")
+        if isinstance(model, dict) and "classifier_layers" not in model:
+            # a run written before the separate classifier: its heads are shared
+            d["model"] = {**model, "classifier_layers": 0}
         if algo != cls.ALGO:
             raise ConfigError(f"config of algorithm {algo!r} given to {cls.ALGO!r}")
         cfg = cls()

@@ -65,10 +65,36 @@ def fit_stats(obs: np.ndarray, act: np.ndarray, next_obs: np.ndarray,
         jnp.asarray(reward.mean(), jnp.float32), jnp.asarray(reward.std() + eps, jnp.float32))
 
 
-def init_model(key, obs_dim: int, act_dim: int, cfg: ModelConfig) -> eqx.nn.MLP:
-    # outputs: delta mean, delta logvar, reward mean, reward logvar, cost logit, term logit
-    return make_ensemble(key, cfg.ensemble_size, obs_dim + act_dim, 2 * obs_dim + 4,
-                         cfg.hidden_units, cfg.hidden_layers, cfg.activation)
+class MemberNets(eqx.Module):
+    """A member's dynamics network (Gaussian delta and reward) and its own classifier
+    for the Bernoulli heads (cost logit, termination logit), stacked over members."""
+
+    dynamics: eqx.nn.MLP
+    classifier: eqx.nn.MLP
+
+
+def init_model(key, obs_dim: int, act_dim: int, cfg: ModelConfig):
+    """Raw outputs, in this order: delta mean, delta logvar, reward mean, reward logvar,
+    cost logit, term logit. With ``classifier_layers`` 0 one MLP gives all of them;
+    otherwise the two logits come from a separate MLP (``MemberNets``)."""
+    n_in = obs_dim + act_dim
+    if cfg.classifier_layers == 0:
+        return make_ensemble(key, cfg.ensemble_size, n_in, 2 * obs_dim + 4,
+                             cfg.hidden_units, cfg.hidden_layers, cfg.activation)
+    k_dyn, k_cls = jax.random.split(key)
+    return MemberNets(
+        make_ensemble(k_dyn, cfg.ensemble_size, n_in, 2 * obs_dim + 2, cfg.hidden_units,
+                      cfg.hidden_layers, cfg.activation),
+        make_ensemble(k_cls, cfg.ensemble_size, n_in, 2, cfg.hidden_units,
+                      cfg.classifier_layers, cfg.activation))
+
+
+def _raw(net, x, apply):
+    """The raw output vector of one member (``apply=apply_mlp``) or of the stack
+    (``apply=apply_ensemble``), whichever layout ``net`` has."""
+    if isinstance(net, MemberNets):
+        return jnp.concatenate([apply(net.dynamics, x), apply(net.classifier, x)], -1)
+    return apply(net, x)
 
 
 def _bounded_logvar(raw, cfg: ModelConfig):
@@ -89,7 +115,8 @@ def predict_member(net_i, stats: ModelStats, obs, act, cfg: ModelConfig) -> Pred
     """One member's prediction for a batch of (obs, act) in raw units."""
     obs_dim = obs.shape[-1]
     x = (jnp.concatenate([obs, act], -1) - stats.in_mean) / stats.in_std
-    mu, logvar, r_mu, r_logvar, c_logit, d_logit = _split(apply_mlp(net_i, x), obs_dim, cfg)
+    raw = _raw(net_i, x, apply_mlp)
+    mu, logvar, r_mu, r_logvar, c_logit, d_logit = _split(raw, obs_dim, cfg)
     return Prediction(
         next_mean=obs + stats.delta_mean + stats.delta_std * mu,
         next_std=stats.delta_std * jnp.exp(0.5 * logvar),
@@ -106,7 +133,8 @@ def model_nll(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig):
     """Bootstrap-weighted mean NLL; ``batch`` arrays have the ensemble axis first."""
     obs_dim = batch["obs"].shape[-1]
     x = (jnp.concatenate([batch["obs"], batch["act"]], -1) - stats.in_mean) / stats.in_std
-    mu, logvar, r_mu, r_logvar, c_logit, d_logit = _split(apply_ensemble(net, x), obs_dim, cfg)
+    raw = _raw(net, x, apply_ensemble)
+    mu, logvar, r_mu, r_logvar, c_logit, d_logit = _split(raw, obs_dim, cfg)
     delta_n = (batch["next_obs"] - batch["obs"] - stats.delta_mean) / stats.delta_std
     reward_n = (batch["reward"] - stats.reward_mean) / stats.reward_std
     nll = (gaussian_nll(delta_n, mu, logvar).sum(-1)

@@ -80,11 +80,14 @@ class LOOPAgent(ModelBasedSAC):
         self.mean = jnp.zeros((self.cfg.planner.horizon, self.act_dim))  # no warm start
         # the planner needs a trained model: the SAC part counts the episodes it has seen
         self.plan_ready = int(self.sac.params.episodes) >= self.cfg.planner.warmup_episodes
+        # env_steps changes only between episodes: while it is below the start, exploring
+        # acts at random and a plan would be discarded, so none is made
+        self.random_phase = int(self.sac.params.env_steps) < self.cfg.train.start_learning_steps
 
     def act(self, obs, explore: bool = True, use_filter: bool = True):
         """``use_filter`` false: the SAC actor alone, without the planner."""
         obs = check_observation(obs, self.obs_dim)
-        plan = use_filter and self.plan_ready
+        plan = use_filter and self.plan_ready and not (explore and self.random_phase)
         a, a_pi, self.mean, fallback = self._decide(
             self.sac.params, self.model, obs, self.mean, self.next_key(), self.cfg,
             self.state_cost, plan, self.cfg.train.start_learning_steps if explore else 0)
