@@ -96,3 +96,44 @@ def test_decision_follows_a_changed_eps_safe():
     assert not bool(agent.act(obs, explore=False)[2].triggered)
     agent.eps_safe = -float("inf")  # same parameters, another threshold: recompiled
     assert bool(agent.act(obs, explore=False)[2].triggered)
+
+
+def test_update_chunks_keep_the_rate_over_episodes_of_any_length():
+    from case_rl.agents.case.agent import UPDATE_CHUNK, update_chunks
+
+    assert UPDATE_CHUNK == 25
+    per_episode = CASEConfig().train
+    assert update_chunks(per_episode, 1000, 1000) == [100]  # the default: per episode
+    rate = CASEConfig().with_overrides(["train.updates_per_step=0.1"]).train
+    assert update_chunks(rate, 1000, 1000) == [25] * 4  # 0.1 x 1 000 = 100 pairs
+    # 30-step episodes (Hopper falling): 3 pairs owed each, one chunk once 25 are owed
+    added, chunks = 0, []
+    for _ in range(20):
+        added += 30
+        chunks.append(len(update_chunks(rate, added, 30)))
+    assert chunks == [0] * 8 + [1] + [0] * 7 + [1] + [0] * 3  # at 270 and 510 steps
+    assert sum(chunks) * 25 == int(0.1 * 600 / 25) * 25  # 50 pairs owed after 600 steps
+
+
+def test_updates_per_step_runs_without_recompiling(tmp_path):
+    """Episodes of different lengths share one compiled update call per chunk."""
+    cfg = CASEConfig().with_overrides(TINY + ["filter.warmup_episodes=1",
+                                              "train.total_steps=100000",
+                                              "train.updates_per_step=0.2"])
+    trainer = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
+    for _ in range(3):
+        trainer.train_episode()
+    lowered = []
+
+    def listen(event, duration, **kwargs):
+        if event == dispatch.JAXPR_TO_MLIR_MODULE_EVENT:
+            lowered.append(kwargs.get("fun_name", "?"))
+
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        for _ in range(3):
+            trainer.train_episode()
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+    assert lowered == [], f"compiled again after warm-up: {lowered}"
+    assert trainer.buffer.added == trainer.env_steps

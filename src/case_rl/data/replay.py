@@ -27,6 +27,7 @@ class ReplayBuffer:
     def __init__(self, capacity: int, obs_dim: int, act_dim: int, members: int,
                  rng: np.random.Generator):
         self.capacity, self.size, self.ptr = capacity, 0, 0
+        self.added = 0  # transitions ever added (size stops at capacity)
         self.rng = rng
         f32 = np.float32
         self.data = {
@@ -53,6 +54,7 @@ class ReplayBuffer:
         self.boot[idx] = self.rng.poisson(1.0, size=(n, self.boot.shape[1]))
         self.ptr = int((self.ptr + n) % self.capacity)
         self.size = int(min(self.size + n, self.capacity))
+        self.added += n
 
     def view(self, key: str) -> np.ndarray:
         return self.data[key][: self.size]
@@ -90,7 +92,8 @@ class ReplayBuffer:
 
     def state_dict(self) -> dict:
         out = {k: self.view(k).copy() for k in FIELDS}
-        out.update(boot=self.boot[: self.size].copy(), ptr=self.ptr, size=self.size)
+        out.update(boot=self.boot[: self.size].copy(), ptr=self.ptr, size=self.size,
+                   added=self.added)
         return out
 
     def load_state_dict(self, state: dict) -> None:
@@ -101,3 +104,5 @@ class ReplayBuffer:
             self.data[k][:n] = state[k] if k in state else state["act"]
         self.boot[:n] = state["boot"]
         self.size, self.ptr = n, int(state["ptr"])
+        # a checkpoint from before the count existed had never wrapped (size < capacity)
+        self.added = int(state["added"]) if "added" in state else n

@@ -6,6 +6,7 @@ is a pure function in its own module (dynamics, critics, actor, safety_filter).
 
 from __future__ import annotations
 
+import math
 import time
 from typing import NamedTuple
 
@@ -321,7 +322,7 @@ class CASEAgent:
                                      self.cfg.model))
 
     def update(self, buffer: ReplayBuffer, fresh: dict | None = None) -> dict[str, float]:
-        """Model, then ``updates_per_episode`` alternating critic / actor+lambda steps.
+        """Model, then the update pairs (``update_chunks``) of critic / actor+lambda steps.
         ``fresh``: the episode just added, scored by the model before it trains on it."""
         cfg, out = self.cfg, {}
         if fresh is not None:
@@ -345,26 +346,44 @@ class CASEAgent:
         out["model_nll"] = float(losses[-1])
         out["time_model"] = time.perf_counter() - t0
 
-        n_up = cfg.train.updates_per_episode
-        # one host->device copy for all updates of this episode
-        starts, start_costs = map(jnp.asarray, buffer.start_states(
-            n_up, cfg.critic.batch_size, safe_only=False, with_costs=True))
-        safe_starts = jnp.asarray(buffer.start_states(n_up, cfg.actor.batch_size,
-                                                      safe_only=True))
-        t0 = time.perf_counter()
-        self.key, keys = self._key_chain(self.key, 2 * n_up)
-        params, critic_opt, policy_opt, info = self._update_pairs(
-            self.params, self.opt_states.critics, self.opt_states.policy, starts,
-            start_costs, safe_starts, keys.reshape((n_up, 2) + keys.shape[1:]), cfg,
-            self.cost_limit, self.cost_fn)
-        info = jax.device_get(info)
-        check_finite(info, float(params.lagrange), n_up, cfg)
-        self.params = params  # only a finite update is kept
-        self.opt_states = self.opt_states._replace(critics=critic_opt, policy=policy_opt)
+        t0, info = time.perf_counter(), {}
+        new = len(fresh["obs"]) if fresh is not None else buffer.size
+        for n_up in update_chunks(cfg.train, buffer.added, new):
+            # one host->device copy for all updates of the chunk
+            starts, start_costs = map(jnp.asarray, buffer.start_states(
+                n_up, cfg.critic.batch_size, safe_only=False, with_costs=True))
+            safe_starts = jnp.asarray(buffer.start_states(n_up, cfg.actor.batch_size,
+                                                          safe_only=True))
+            self.key, keys = self._key_chain(self.key, 2 * n_up)
+            params, critic_opt, policy_opt, info = self._update_pairs(
+                self.params, self.opt_states.critics, self.opt_states.policy, starts,
+                start_costs, safe_starts, keys.reshape((n_up, 2) + keys.shape[1:]), cfg,
+                self.cost_limit, self.cost_fn)
+            info = jax.device_get(info)
+            check_finite(info, float(params.lagrange), n_up, cfg)
+            self.params = params  # only a finite update is kept
+            self.opt_states = self.opt_states._replace(critics=critic_opt, policy=policy_opt)
         out.update({k: float(v) for k, v in info.items() if not k.startswith("nonfinite_")})
         out["time_updates"] = time.perf_counter() - t0
         out["lagrange_multiplier"] = float(self.params.lagrange)
         return out
+
+
+UPDATE_CHUNK = 25  # pairs per jitted call when train.updates_per_step is set
+
+
+def update_chunks(train, added: int, new: int) -> list[int]:
+    """The update pairs after an episode, as the lengths of the jitted calls that run them:
+    ``[updates_per_episode]``; or, with ``updates_per_step`` r, the whole chunks of
+    UPDATE_CHUNK pairs that r x (env steps so far) completed during the ``new`` steps of
+    this episode. One compiled shape for every episode length, and the rate is exact over
+    a run: an episode shorter than a chunk's worth leaves its pairs to a later one.
+    ``added``: transitions ever added to the buffer, this episode's included."""
+    if train.updates_per_step is None:
+        return [train.updates_per_episode]
+    due = (math.floor(train.updates_per_step * added / UPDATE_CHUNK)
+           - math.floor(train.updates_per_step * (added - new) / UPDATE_CHUNK))
+    return [UPDATE_CHUNK] * due
 
 
 def make_agent(cfg: CASEConfig, obs_dim: int, act_dim: int, spec) -> CASEAgent:
