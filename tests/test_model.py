@@ -117,3 +117,19 @@ def test_cost_head_learns_a_step_beside_near_deterministic_dynamics():
     the base rate's 0.5); the default's own classifier learns it (0.08)."""
     assert _cost_bce(None) < 0.15  # the default layout
     assert _cost_bce(0) > 0.3  # the shared layout, for contrast: the reason for the default
+
+
+@pytest.mark.parametrize("classifier_layers", [0, 2])
+def test_next_mean_alone_is_the_full_predictions_next_mean(classifier_layers):
+    """The filter's dynamics (``predict_next_mean``, which skips the classifier) are the
+    model's next-state mean, in both layouts."""
+    from case_rl.models.dynamics import predict_next_mean
+
+    cfg = ModelConfig(ensemble_size=2, hidden_layers=2, hidden_units=16,
+                      classifier_layers=classifier_layers)
+    data = _data(np.random.default_rng(2), 32)
+    stats = fit_stats(data["obs"], data["act"], data["next_obs"], data["reward"])
+    net = member(init_model(jax.random.PRNGKey(1), 2, 1, cfg), 1)
+    full = predict_member(net, stats, data["obs"], data["act"], cfg).next_mean
+    alone = predict_next_mean(net, stats, data["obs"], data["act"], cfg)
+    np.testing.assert_allclose(np.asarray(alone), np.asarray(full), rtol=1e-6, atol=1e-6)

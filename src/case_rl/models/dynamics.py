@@ -125,6 +125,14 @@ def predict_member(net_i, stats: ModelStats, obs, act, cfg: ModelConfig) -> Pred
         cost_logit=c_logit, term_logit=d_logit)
 
 
+def predict_next_mean(net_i, stats: ModelStats, obs, act, cfg: ModelConfig) -> jnp.ndarray:
+    """``predict_member(...).next_mean`` without running the classifier: the filter's
+    dynamics, which read nothing else."""
+    net = net_i.dynamics if isinstance(net_i, MemberNets) else net_i
+    x = (jnp.concatenate([obs, act], -1) - stats.in_mean) / stats.in_std
+    return obs + stats.delta_mean + stats.delta_std * apply_mlp(net, x)[..., :obs.shape[-1]]
+
+
 def gaussian_nll(x, mu, logvar):
     return 0.5 * (jnp.square(x - mu) * jnp.exp(-logvar) + logvar + jnp.log(2 * jnp.pi))
 
