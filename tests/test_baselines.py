@@ -251,8 +251,7 @@ def test_safe_loop_plans_with_the_tasks_cost_and_its_feasibility_rule():
     spec = get_spec("quad2d-stab")
     sets = ["critic.hidden_units=8", "actor.hidden_units=8", "model.hidden_units=8",
             "model.ensemble_size=2", "planner.samples=16", "planner.min_feasible=4",
-            "train.start_learning_steps=0",
-            "model.classifier_layers=0"]  # one network: the hand-set output layer below
+            "train.start_learning_steps=0"]
     agent = build_agent(default_config("safe-loop").with_overrides(sets), 6, 2, spec)
     assert agent.state_cost is spec.state_cost
     agent.plan_ready = True

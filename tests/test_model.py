@@ -65,18 +65,20 @@ def test_predictions_match_linear_gaussian_system(trained):
 
 
 def test_bootstrap_weights_zero_out_a_member():
-    cfg = ModelConfig(ensemble_size=2, hidden_layers=1, hidden_units=8)
     data = _data(np.random.default_rng(1), 16)
     stats = fit_stats(data["obs"], data["act"], data["next_obs"], data["reward"])
-    net = init_model(jax.random.PRNGKey(0), 2, 1, cfg)
     batch = {k: np.stack([v, v]) for k, v in data.items()}
     w_both = np.ones((2, 16), np.float32)
     w_first = w_both.copy()
     w_first[1] = 0.0  # member 1 sees none of these transitions
-    g_first = eqx.filter_grad(lambda n: model_nll(n, stats, batch, w_first, cfg))(net)
-    for net_grad in (g_first.dynamics, g_first.classifier):
-        leaf = np.asarray(net_grad.layers[0].weight)
-        assert np.abs(leaf[1]).max() == 0.0 and np.abs(leaf[0]).max() > 0.0
+    for layers in (0, 1):  # shared heads, and the dynamics net + its own classifier
+        cfg = ModelConfig(ensemble_size=2, hidden_layers=1, hidden_units=8,
+                          classifier_layers=layers)
+        net = init_model(jax.random.PRNGKey(0), 2, 1, cfg)
+        g_first = eqx.filter_grad(lambda n: model_nll(n, stats, batch, w_first, cfg))(net)
+        for net_grad in ((g_first,) if layers == 0 else (g_first.dynamics, g_first.classifier)):
+            leaf = np.asarray(net_grad.layers[0].weight)
+            assert np.abs(leaf[1]).max() == 0.0 and np.abs(leaf[0]).max() > 0.0
 
 
 def _slow_cart(rng, n):
@@ -95,8 +97,7 @@ def _slow_cart(rng, n):
 def _cost_bce(classifier_layers: int) -> float:
     rng = np.random.default_rng(0)
     cfg = ModelConfig(ensemble_size=2, hidden_layers=2, hidden_units=64, batch_size=128,
-                      **({} if classifier_layers is None
-                         else {"classifier_layers": classifier_layers}))
+                      classifier_layers=classifier_layers)
     data = _slow_cart(rng, 4000)
     stats = fit_stats(data["obs"], data["act"], data["next_obs"], data["reward"])
     net = init_model(jax.random.PRNGKey(0), 2, 1, cfg)
@@ -111,12 +112,13 @@ def _cost_bce(classifier_layers: int) -> float:
     return float(-np.mean(c * np.log(p + 1e-7) + (1 - c) * np.log(1 - p + 1e-7)))
 
 
-def test_cost_head_learns_a_step_beside_near_deterministic_dynamics():
-    """The rwrl-cartpole defect: with the Bernoulli heads on the dynamics network the
-    cost head did not learn |x'| >= 0.6 (measured BCE 0.67 after 600 steps, worse than
-    the base rate's 0.5); the default's own classifier learns it (0.08)."""
-    assert _cost_bce(None) < 0.15  # the default layout
-    assert _cost_bce(0) > 0.3  # the shared layout, for contrast: the reason for the default
+def test_own_classifier_learns_a_cost_step_the_shared_heads_miss():
+    """What rwrl-cartpole showed: with the Bernoulli heads on the dynamics network (the
+    paper's layout, the default) the cost head does not learn |x'| >= 0.6 beside
+    near-deterministic dynamics (measured BCE 0.67 after 600 steps, worse than the base
+    rate's 0.5); with its own classifier (``model.classifier_layers=2``) it does (0.08)."""
+    assert _cost_bce(2) < 0.15
+    assert _cost_bce(0) > 0.3
 
 
 @pytest.mark.parametrize("classifier_layers", [0, 2])

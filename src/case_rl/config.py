@@ -43,11 +43,11 @@ class ModelConfig:
     # not in paper: "learned" = the cost head's P(I(s') = 1) in imagination (the paper);
     # "known" = the task's own cost function of the state (TaskSpec.state_cost)
     cost_source: Literal["learned", "known"] = "learned"
-    # not in paper: hidden layers of each member's own network for the Bernoulli heads
-    # (cost I, termination d); 0 = heads on the dynamics network (the layout before
-    # 2026-12-15). Shared heads starve: the Gaussian NLL's gradients own the trunk
-    # (docs/configuration.md, "The cost classifier").
-    classifier_layers: int = 2
+    # not in paper: 0 = the paper's heads for cost I and termination d on the dynamics
+    # network; n > 0 = each member's own n-hidden-layer classifier for them. Shared heads
+    # learn a near-deterministic task's cost slowly (rwrl-cartpole), but their blur is
+    # pessimism the filter uses on quad2d (docs/configuration.md, model.classifier_layers)
+    classifier_layers: int = 0
 
     def validate(self) -> None:
         _positive(self, "ensemble_size", "hidden_layers", "hidden_units", "batch_size",
@@ -151,10 +151,6 @@ class Config:
     def from_dict(cls, d: dict[str, Any]):
         d = dict(d)
         algo = d.pop("algo", cls.ALGO)  # a run written before algorithms were named: CASE
-        model = d.get("model")
-        if isinstance(model, dict) and "classifier_layers" not in model:
-            # a run written before the separate classifier: its heads are shared
-            d["model"] = {**model, "classifier_layers": 0}
         if algo != cls.ALGO:
             raise ConfigError(f"config of algorithm {algo!r} given to {cls.ALGO!r}")
         cfg = cls()
