@@ -7,9 +7,9 @@ steps still violate: docs/results.md, the rwrl-cartpole section), so the test ch
 against a uniform random policy's, not safety.
 
 Measured on this machine kind (seed 0): the random policy's mean return over the test's 5
-episodes 16.5 (5.7-35.7); CASE's episodes 2-4 returned 73.9, 118.7 and 38.7 (mean 77.1,
-4.7x random) with the model's own classifier (the default), and 71.6, 69.0 and 59.7 (4.0x)
-with the earlier shared heads. Asserted: > 2.5x.
+episodes 16.5 (5.7-35.7); CASE's episodes 2-4 returned 71.6, 69.0 and 59.7 (mean 66.8,
+4.0x random) at the defaults, and 73.9, 118.7 and 38.7 (4.7x) with
+``model.classifier_layers=2``. Asserted: > 2.5x.
 """
 
 import csv
