@@ -67,6 +67,8 @@ ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in [
 ]}
 
 # sweep name -> (algorithm, overrides)
+_RWRL = ["model.classifier_layers=2", "actor.lagrange_lr=0.003"]
+
 PRESETS: dict[str, tuple[str, list[str]]] = {
     "case-nofilter": ("case", ["filter.enabled=false"]),
     "case-mean": ("case", ["filter.pessimism=mean"]),
@@ -79,6 +81,11 @@ PRESETS: dict[str, tuple[str, list[str]]] = {
     # ("LOOP Slow" = safe-loop at its defaults, OmniSafe's budget)
     "safe-loop-reduced": ("safe-loop", ["planner.iterations=2", "planner.samples=50"]),
     "loop-reduced": ("loop", ["planner.iterations=2", "planner.samples=50"]),
+    # measured on rwrl-cartpole (docs/results.md), where Table 3 does not speak: the cost
+    # and termination logits from each member's own classifier (a calibrated cost head, so
+    # the constraint is satisfiable in imagination) and lambda 10x faster
+    "case-rwrl": ("case", _RWRL),
+    "case-rwrl-nofilter": ("case", _RWRL + ["filter.enabled=false"]),
 }
 
 
