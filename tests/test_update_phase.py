@@ -67,11 +67,13 @@ def test_update_pairs_match_the_per_step_loop():
         np.testing.assert_allclose(float(info[k]), float(v), rtol=2e-5, atol=2e-6)
 
 
-def test_no_recompilation_after_warm_up(tmp_path):
+def _compiled_after_warm_up(tmp_path, extra=()):
+    """(trainer, names of the functions lowered to MLIR during episodes 4-6), after 3
+    episodes of warm-up: the first update, the first filtered episode, one more for shapes."""
     cfg = CASEConfig().with_overrides(TINY + ["filter.warmup_episodes=1",
-                                              "train.total_steps=100000"])
+                                              "train.total_steps=100000", *extra])
     trainer = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
-    for _ in range(3):  # first update, first filtered episode, one more for shapes
+    for _ in range(3):
         trainer.train_episode()
     lowered = []
 
@@ -85,6 +87,11 @@ def test_no_recompilation_after_warm_up(tmp_path):
             trainer.train_episode()
     finally:
         monitoring.unregister_event_duration_listener(listen)
+    return trainer, lowered
+
+
+def test_no_recompilation_after_warm_up(tmp_path):
+    trainer, lowered = _compiled_after_warm_up(tmp_path)
     assert trainer.episode == 6
     assert lowered == [], f"compiled again after warm-up: {lowered}"
 
@@ -117,23 +124,6 @@ def test_update_chunks_keep_the_rate_over_episodes_of_any_length():
 
 def test_updates_per_step_runs_without_recompiling(tmp_path):
     """Episodes of different lengths share one compiled update call per chunk."""
-    cfg = CASEConfig().with_overrides(TINY + ["filter.warmup_episodes=1",
-                                              "train.total_steps=100000",
-                                              "train.updates_per_step=0.2"])
-    trainer = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
-    for _ in range(3):
-        trainer.train_episode()
-    lowered = []
-
-    def listen(event, duration, **kwargs):
-        if event == dispatch.JAXPR_TO_MLIR_MODULE_EVENT:
-            lowered.append(kwargs.get("fun_name", "?"))
-
-    monitoring.register_event_duration_secs_listener(listen)
-    try:
-        for _ in range(3):
-            trainer.train_episode()
-    finally:
-        monitoring.unregister_event_duration_listener(listen)
+    trainer, lowered = _compiled_after_warm_up(tmp_path, ["train.updates_per_step=0.2"])
     assert lowered == [], f"compiled again after warm-up: {lowered}"
     assert trainer.buffer.added == trainer.env_steps
