@@ -82,8 +82,8 @@ PRESETS: dict[str, tuple[str, list[str]]] = {
     "safe-loop-reduced": ("safe-loop", ["planner.iterations=2", "planner.samples=50"]),
     "loop-reduced": ("loop", ["planner.iterations=2", "planner.samples=50"]),
     # measured on rwrl-cartpole (docs/results.md), where Table 3 does not speak: the cost
-    # and termination logits from each member's own classifier (a calibrated cost head, so
-    # the constraint is satisfiable in imagination) and lambda 10x faster
+    # and termination logits from each member's own classifier (no floor under every
+    # imagined cost, as the shared heads left there) and lambda 10x faster
     "case-rwrl": ("case", _RWRL),
     "case-rwrl-nofilter": ("case", _RWRL + ["filter.enabled=false"]),
 }
