@@ -33,8 +33,9 @@ from case_rl.models.networks import apply_mlp
 def dim_names(task: str, n: int) -> list[str]:
     """``key[i]`` names for a dm_control task (spec order), else ``obs[i]``."""
     if task.startswith("rwrl-"):
-        from case_rl.envs.rwrl import RWRL_TASKS
         from dm_control import suite
+
+        from case_rl.envs.rwrl import RWRL_TASKS
 
         domain, name = RWRL_TASKS[task][:2]
         spec = suite.load(domain, name).observation_spec()
