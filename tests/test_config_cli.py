@@ -31,6 +31,25 @@ def test_defaults_are_table3():
     assert (paper.optimizer, paper.optimization_steps, paper.learning_rate) == ("sgd", 50, 0.1)
 
 
+def _preset_names():
+    from case_rl.algos import PRESETS
+    return sorted(PRESETS)
+
+
+@pytest.mark.parametrize("name", _preset_names())
+def test_every_preset_builds_a_valid_config_with_its_settings(name):
+    """A preset is a list of KEY=VALUE strings: a misspelt key or a value its config
+    rejects would only surface when a sweep starts; every setting must also take effect."""
+    from case_rl.algos import default_config, resolve
+    from case_rl.config import parse_value
+    algo, sets = resolve(name)
+    cfg = default_config(algo).with_overrides(sets).to_dict()
+    for item in sets:
+        key, raw = item.split("=", 1)
+        section, field = key.split(".")
+        assert cfg[section][field] == parse_value(raw), item
+
+
 @pytest.mark.parametrize("raw, expected", [
     ("1e-3", 1e-3), ("1E6", 1e6), ("-2.5e+2", -250.0), (".5", 0.5), ("3", 3), ("010", 10),
     ("true", True), ("False", False), ("null", None), ("1:00", "1:00"), ("0x10", "0x10")])

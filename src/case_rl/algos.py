@@ -68,6 +68,7 @@ ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in [
 
 # sweep name -> (algorithm, overrides)
 _RWRL = ["model.classifier_layers=2", "actor.lagrange_lr=0.003"]
+_VELOCITY = ["actor.normalize_inputs=true", "critic.normalize_inputs=true"]
 
 PRESETS: dict[str, tuple[str, list[str]]] = {
     "case-nofilter": ("case", ["filter.enabled=false"]),
@@ -86,6 +87,11 @@ PRESETS: dict[str, tuple[str, list[str]]] = {
     # imagined cost, as the shared heads left there) and lambda 10x faster
     "case-rwrl": ("case", _RWRL),
     "case-rwrl-nofilter": ("case", _RWRL + ["filter.enabled=false"]),
+    # measured on SafetyHalfCheetahVelocity-v1 (docs/results.md): the policy's and critics'
+    # inputs standardised with the model's statistics; with raw velocities as inputs the
+    # policy's mean saturated (|tanh(mu)| > 0.99 on 88 % of states) and never ran
+    "case-velocity": ("case", _VELOCITY),
+    "case-velocity-nofilter": ("case", _VELOCITY + ["filter.enabled=false"]),
 }
 
 
