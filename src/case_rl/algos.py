@@ -87,9 +87,10 @@ PRESETS: dict[str, tuple[str, list[str]]] = {
     # imagined cost, as the shared heads left there) and lambda 10x faster
     "case-rwrl": ("case", _RWRL),
     "case-rwrl-nofilter": ("case", _RWRL + ["filter.enabled=false"]),
-    # measured on SafetyHalfCheetahVelocity-v1 (docs/results.md): the policy's and critics'
-    # inputs standardised with the model's statistics; with raw velocities as inputs the
-    # policy's mean saturated (|tanh(mu)| > 0.99 on 88 % of states) and never ran
+    # the SafetyHalfCheetahVelocity-v1 runs of docs/results.md: the policy's and critics'
+    # inputs standardised with the model's statistics, tried because with raw velocities
+    # as inputs the policy's mean saturated; not shown to help (1 of 2 seeds ran forward
+    # without the filter; with it the filter triggered on every step)
     "case-velocity": ("case", _VELOCITY),
     "case-velocity-nofilter": ("case", _VELOCITY + ["filter.enabled=false"]),
 }
