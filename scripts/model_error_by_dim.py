@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from case_rl.experiments.evaluate import load_agent
-from case_rl.models.dynamics import _raw, _split
+from case_rl.models.dynamics import _raw, _split, gaussian_nll
 from case_rl.models.networks import apply_mlp
 
 
@@ -66,9 +66,7 @@ def main() -> None:
 
         def member(m):
             mu, logvar, *_ = _split(_raw(m, x, apply_mlp), d, cfg.model)
-            nll = 0.5 * (jnp.square(target - mu) * jnp.exp(-logvar) + logvar
-                         + jnp.log(2 * jnp.pi))
-            return nll, mu
+            return gaussian_nll(target, mu, logvar), mu  # model_nll's term, per dimension
 
         nll, mu = eqx.filter_vmap(member)(p.model)
         return nll.mean((0, 1)), jnp.square(target - mu.mean(0)).mean(0), target
