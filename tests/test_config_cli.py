@@ -85,6 +85,8 @@ def test_override_parses_and_types():
     ("novalue", "key=value"),
     ("actor.min_log_std=2", "must be < actor.max_log_std"),
     ("filter.eps_safe=-0.1", "filter.eps_safe must be >= 0"),
+    ("filter.terminal_value=-1", "filter.terminal_value must be a finite number >= 0"),
+    ("filter.terminal_value=inf", "accepted: a finite number"),
     ("model.ensemble_size=1", "no longer pessimistic"),
     ("train.seed=-1", "train.seed must be an integer in [0, 2^32)"),
     ("train.seed=4294967296", "train.seed must be an integer in [0, 2^32)"),

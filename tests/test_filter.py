@@ -110,3 +110,39 @@ def test_step_size_search_never_rises_and_stays_at_a_box_corner():
     plan, value = step_size_search(f, jnp.ones((2, 1)), cfg)
     np.testing.assert_allclose(plan, [[1.0], [1.0]])
     assert float(value) == -2.0
+
+
+# Termination counted (filter.terminal_value, not in the paper): P(d = 1) of a transition
+# is (1 - a) / 4, so the safest action for the critic (a = -1) ends the episode half the
+# time. Every number below is worked by hand.
+FNS_TERM = FNS._replace(termination=lambda k, s, a: (1.0 - a[0]) / 4.0)
+
+
+def test_termination_counted_as_absorbing_terminal_value_by_hand():
+    plan = jnp.full((2, 1), 0.5)  # P(d) = 0.125 on every step, tail policy included
+    values, _ = rollout_safety_values(plan, H, S0, K, W, FNS_TERM, terminal_value=10.0)
+    alive = np.array([1.0, 0.875, 0.875**2, 0.875**3])
+    for member, v in enumerate([[1, 1.5, 2, 2.5], [1, 1.25, 1.5, 1.75]]):
+        np.testing.assert_allclose(values[member], alive * v + (1 - alive) * 10.0, rtol=1e-6)
+    # member 0: 1 + 2.5625 + 3.875 + 4.9755859375
+    assert float(safety_filter_objective(plan, H, S0, K, W, FNS_TERM, "max", 10.0)) == (
+        pytest.approx(12.4130859375))
+    # None is the paper's eq. (5): the termination function is not read
+    assert float(safety_filter_objective(plan, H, S0, K, W, FNS_TERM, "max", None)) == 7.0
+    with pytest.raises(ValueError, match="termination"):
+        rollout_safety_values(plan, H, S0, K, W, FNS, terminal_value=10.0)
+
+
+def test_counting_termination_keeps_the_plan_from_ending_the_episode():
+    # Termination ignored, the plan goes to the bound a = -1 (P(d) = 0.5 a step); counted
+    # at 10, that plan scores worse than one that keeps the episode alive.
+    cfg = FilterConfig(horizon=3, plan_steps=2, optimization_steps=50, learning_rate=0.1,
+                       optimizer="sgd", terminal_value=10.0)
+    plan, value = optimise_plan(jnp.full((2, 1), 0.5), H, S0, K, W, FNS_TERM, cfg)
+    to_bound = float(safety_filter_objective(jnp.full((2, 1), -1.0), H, S0, K, W, FNS_TERM,
+                                             "max", 10.0))
+    assert float(value) < to_bound
+    assert float(plan[0, 0]) > -0.9
+    out = safety_filter(jnp.array([0.5]), S0, K, W, FNS_TERM, cfg, eps_safe=2.0)
+    assert bool(out.triggered)
+    assert float(out.plan_objective) < float(out.base_objective)

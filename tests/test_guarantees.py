@@ -47,6 +47,16 @@ def test_case_decision_is_finite_and_in_the_box_on_1e5_wide_states(tiny_runs, ep
         assert triggered > 50_000
 
 
+def test_decision_counting_termination_is_finite_and_in_the_box(tiny_runs):
+    # filter.terminal_value reads the model's termination head inside eq. (5): the same
+    # guarantees hold, and on these states the trigger sees the terminal value
+    agent, _ = load_agent(tiny_runs["case-s0"], ["filter.terminal_value=10",
+                                                 "filter.eps_safe=0.0"])
+    assert agent.cfg.filter.terminal_value == 10.0
+    assert _check_batched(agent.decision(True), wide_states(20_000, agent.obs_dim),
+                          chunk=10_000) > 10_000
+
+
 def test_exported_decision_matches_on_wide_states(tiny_runs, tmp_path):
     from case_rl import deploy
     from case_rl.experiments.export import export_agent

@@ -93,6 +93,10 @@ PRESETS: dict[str, tuple[str, list[str]]] = {
     # without the filter; with it the filter triggered on every step)
     "case-velocity": ("case", _VELOCITY),
     "case-velocity-nofilter": ("case", _VELOCITY + ["filter.enabled=false"]),
+    # not in the paper: the filter counts a predicted termination as violating on every
+    # later step (10 = 1 / (1 - safety_gamma)), tried on SafetyHopperVelocity-v1, where
+    # eq. (5) as printed planned the hopper into a fall (docs/results.md)
+    "case-terminal": ("case", ["filter.terminal_value=10"]),
 }
 
 

@@ -84,10 +84,19 @@ class FilterConfig:
     # episodes explored with pi_theta alone before the filter may act: its model and
     # safety critic are untrained before that
     warmup_episodes: int = 3  # not in paper
+    # not in paper: None = eq. (5) as printed, termination ignored. A number counts a
+    # predicted termination (the model's termination head) as an absorbing state of this
+    # safety value, in the trigger and in eq. (5): 10 = 1 / (1 - safety_gamma) rates it a
+    # violation on every later step, so the plan does not end the episode to avoid cost
+    terminal_value: float | None = None
 
     def validate(self) -> None:
         _positive(self, "horizon", "plan_steps", "optimization_steps", "learning_rate",
                   "search_candidates")
+        if self.terminal_value is not None and not (
+                math.isfinite(self.terminal_value) and self.terminal_value >= 0):
+            raise ConfigError(f"filter.terminal_value must be a finite number >= 0 or null "
+                              f"(termination ignored, the paper), got {self.terminal_value}")
         if self.warmup_episodes < 0:
             raise ConfigError("filter.warmup_episodes must be >= 0")
         if self.eps_safe is not None and self.eps_safe < 0:

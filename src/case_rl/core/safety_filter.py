@@ -10,6 +10,10 @@ hand-built system as well as run on the learned one:
 with ``models`` and ``critics`` stacked pytrees (ensemble axis first). Member i's
 rollout is evaluated by critic i. Rollouts are deterministic (mean predictions, mean
 policy action) so that eq. (5) is a smooth function of the planned actions.
+
+Not in the paper, off by default: with ``FilterConfig.terminal_value`` set, a fourth
+function ``termination(model_i, s, a) -> P(d = 1)`` makes a predicted termination an
+absorbing state of that safety value (see :func:`count_termination`).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ class FilterFns(NamedTuple):
     dynamics: Callable
     safety_value: Callable
     policy: Callable
+    termination: Callable | None = None  # read only when terminal_value is set
 
 
 class FilterResult(NamedTuple):
@@ -38,37 +43,58 @@ class FilterResult(NamedTuple):
     plan_objective: jnp.ndarray  # eq. (5) of the applied plan (= base when not triggered)
 
 
-def rollout_safety_values(plan, horizon: int, state, models, critics, fns: FilterFns):
+def count_termination(values, term_probs, terminal_value: float):
+    """Safety values ``[H + 1]`` with predicted termination as an absorbing state worth
+    ``terminal_value``: alive_k V(s_k) + (1 - alive_k) terminal_value, where alive_k =
+    prod_{j<k} (1 - P(d_j = 1)) is the chance of reaching s_k without terminating.
+
+    Why: the safety critic ignores termination (section 3.1), so eq. (5) alone rates a
+    state the episode ends in (a fallen hopper, whose velocity cost is 0) as safe, and the
+    filter can plan the robot into it. 1 / (1 - safety_gamma) counts a termination as a
+    violation on every step from then on."""
+    alive = jnp.concatenate([jnp.ones((1,), values.dtype), jnp.cumprod(1.0 - term_probs)])
+    return alive * values + (1.0 - alive) * terminal_value
+
+
+def rollout_safety_values(plan, horizon: int, state, models, critics, fns: FilterFns,
+                          terminal_value: float | None = None):
     """Safety values ``[B, horizon + 1]`` of s_t..s_{t+H} for every member, and the
     actions used ``[B, horizon, act]``.
 
     The first ``len(plan)`` steps apply the planned actions u_t..u_{t+m}; the remaining
     steps apply the base policy pi_theta (eq. 5). A one-action plan [a_t] is the trigger's
     policy rollout from the sampled a_t (eq. 4). The split is static, so the policy is
-    evaluated only where it acts.
+    evaluated only where it acts. ``terminal_value`` None is the paper; a number applies
+    :func:`count_termination` with ``fns.termination``.
     """
     n_planned = plan.shape[0]
     if not 1 <= n_planned <= horizon:
         raise ValueError(f"plan length {n_planned} must lie in [1, horizon={horizon}]")
+    counts = terminal_value is not None
+    if counts and fns.termination is None:
+        raise ValueError("terminal_value is set but FilterFns.termination is None: the "
+                         "filter needs the model's termination probability to count it")
 
     def one_member(model_i, critic_i):
-        def planned_step(s, u):
-            s_next = fns.dynamics(model_i, s, u)
-            return s_next, (s_next, u)
+        def transition(s, a):
+            s_next = fns.dynamics(model_i, s, a)
+            p_done = fns.termination(model_i, s, a) if counts else jnp.zeros(())
+            return s_next, (s_next, a, p_done)
 
         def policy_step(s, _):
-            a = fns.policy(s)
-            s_next = fns.dynamics(model_i, s, a)
-            return s_next, (s_next, a)
+            return transition(s, fns.policy(s))
 
-        s_mid, (states, actions) = jax.lax.scan(planned_step, state, plan, unroll=True)
+        s_mid, (states, actions, p_done) = jax.lax.scan(transition, state, plan, unroll=True)
         if horizon > n_planned:
-            _, (tail_s, tail_a) = jax.lax.scan(policy_step, s_mid, None,
-                                               length=horizon - n_planned, unroll=True)
+            _, (tail_s, tail_a, tail_p) = jax.lax.scan(
+                policy_step, s_mid, None, length=horizon - n_planned, unroll=True)
             states = jnp.concatenate([states, tail_s], axis=0)
             actions = jnp.concatenate([actions, tail_a], axis=0)
+            p_done = jnp.concatenate([p_done, tail_p], axis=0)
         states = jnp.concatenate([state[None], states], axis=0)
         values = jax.vmap(lambda s: fns.safety_value(critic_i, s))(states)
+        if counts:
+            values = count_termination(values, p_done, terminal_value)
         return values, actions
 
     return eqx.filter_vmap(one_member)(models, critics)
@@ -90,9 +116,10 @@ def in_recovery_set(values, eps_safe: float, pessimism: str = "max"):
 
 
 def safety_filter_objective(plan, horizon: int, state, models, critics, fns: FilterFns,
-                            pessimism: str = "max"):
+                            pessimism: str = "max", terminal_value: float | None = None):
     """Eq. (5): sum over t' = t..t+H of the aggregated safety value."""
-    values, _ = rollout_safety_values(plan, horizon, state, models, critics, fns)
+    values, _ = rollout_safety_values(plan, horizon, state, models, critics, fns,
+                                      terminal_value)
     return aggregate_members(values, pessimism).sum()
 
 
@@ -106,7 +133,7 @@ def optimise_plan(init_plan, horizon: int, state, models, critics, fns: FilterFn
     "search" is :func:`step_size_search`. Returns (plan, its objective)."""
     objective = jax.value_and_grad(
         lambda p: safety_filter_objective(p, horizon, state, models, critics, fns,
-                                          cfg.pessimism))
+                                          cfg.pessimism, cfg.terminal_value))
     if cfg.optimizer == "search":
         return step_size_search(objective, init_plan, cfg, low, high)
     opt = optax.adam(cfg.learning_rate) if cfg.optimizer == "adam" else optax.sgd(
@@ -175,7 +202,7 @@ def safety_filter(policy_action, state, models, critics, fns: FilterFns, cfg: Fi
     solve eq. (5) and apply u_t. One ``lax.cond``: no planning cost when not triggered."""
     horizon = cfg.horizon
     values, actions = rollout_safety_values(policy_action[None], horizon, state, models,
-                                            critics, fns)
+                                            critics, fns, cfg.terminal_value)
     aggregated = aggregate_members(values, cfg.pessimism)
     triggered = aggregated.max() >= eps_safe
     base_objective = aggregated.sum()

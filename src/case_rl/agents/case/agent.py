@@ -29,7 +29,7 @@ from case_rl.config import ConfigError
 from case_rl.errors import TrainingDivergedError
 from case_rl.models.dynamics import (
     fit_stats, identity_stats, init_model, make_model_optimizer, model_nll, model_train,
-    predict_next_mean)
+    predict_member, predict_next_mean)
 from case_rl.models.networks import apply_mlp, polyak_update
 from case_rl.data.replay import ReplayBuffer
 
@@ -61,7 +61,9 @@ def filter_fns(params: CASEParams, cfg: CASEConfig) -> FilterFns:
         dynamics=lambda net_i, s, a: predict_next_mean(net_i, params.stats, s, a, cfg.model),
         safety_value=lambda critic_i, s: apply_mlp(
             critic_i, critic_inputs(s, params.stats, cfg.critic))[..., 0],
-        policy=lambda s: policy_mean_action(params.policy, s, cfg.actor, params.stats))
+        policy=lambda s: policy_mean_action(params.policy, s, cfg.actor, params.stats),
+        termination=lambda net_i, s, a: jax.nn.sigmoid(
+            predict_member(net_i, params.stats, s, a, cfg.model).term_logit))
 
 
 def act_step(params: CASEParams, obs, key, cfg: CASEConfig, eps_safe: float, explore: bool,
