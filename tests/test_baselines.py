@@ -406,6 +406,22 @@ def test_bench_runs_for_a_baseline(capsys):
     assert "td3-lag: decision" in out and "update after one 250-step episode" in out
 
 
+def test_bench_of_a_case_preset_is_cases_own_bench(monkeypatch, capsys):
+    # a CASE preset must reach CASE's bench with its settings, not the baselines' one
+    # (which rejected CASE's config keys)
+    from case_rl.cli import main
+    from case_rl.experiments import bench
+
+    seen = {}
+    monkeypatch.setattr(bench, "run", lambda task, repeats, overrides, *a: seen.update(
+        overrides=overrides) or {"task": task, "repeats": repeats, "backend": "cpu",
+                                 "devices": [], "peak_rss_mib": 0.0})
+    assert main(["bench", "--algo", "case-terminal", "--episodes", "0",
+                 "--set", "filter.horizon=4"]) == 0
+    assert seen["overrides"] == ["filter.terminal_value=10", "filter.horizon=4"]
+    assert "case-rl bench" in capsys.readouterr().out
+
+
 def test_sac_starts_with_unit_standard_deviation():
     """OmniSafe's SAC actor starts with std ~ 1; the smooth log-std squash would otherwise
     start it at exp(-9)."""

@@ -68,7 +68,8 @@ def decisions(cfg, spec, env, repeats: int) -> list[dict]:
     fns = filter_fns(p, cfg)
     a0 = jnp.zeros((1, act_dim))
     trig = jax.jit(lambda s: rollout_safety_values(a0, cfg.filter.horizon, s, p.model,
-                                                   p.safety, fns)[0].max(0).max())
+                                                   p.safety, fns, cfg.filter.terminal_value
+                                                   )[0].max(0).max())
     s = jnp.asarray(obs, jnp.float32)
     med, p90 = _median_ms(lambda: jax.block_until_ready(trig(s)), repeats)
     rows.append(_row("trigger check alone (eq. 4 rollout, jitted)", med, p90))
@@ -199,13 +200,18 @@ def format_report(report: dict) -> str:
 
 
 def main(args) -> int:
-    if getattr(args, "algo", "case") != "case":
+    from case_rl.algos import resolve
+
+    # a CASE preset (case-nofilter, case-terminal, ...) gets CASE's own bench
+    algo, preset = resolve(getattr(args, "algo", "case"))
+    if algo != "case":
         from case_rl.experiments.bench_agents import run as run_agent
 
         report = run_agent(args.algo, args.task, args.repeats, args.set or (),
                            min(args.episodes, 2))
     else:
-        report = run(args.task, args.repeats, args.set, args.episodes, args.scaling)
+        report = run(args.task, args.repeats, preset + list(args.set or []), args.episodes,
+                     args.scaling)
     print(format_report(report))
     if args.json:
         with open(args.json, "w") as f:
