@@ -115,7 +115,8 @@ def test_step_size_search_never_rises_and_stays_at_a_box_corner():
 # Termination counted (filter.terminal_value, not in the paper): P(d = 1) of a transition
 # is (1 - a) / 4, so the safest action for the critic (a = -1) ends the episode half the
 # time. Every number below is worked by hand.
-FNS_TERM = FNS._replace(termination=lambda k, s, a: (1.0 - a[0]) / 4.0)
+FNS_TERM = FNS._replace(dynamics_with_termination=lambda k, s, a: (
+    FNS.dynamics(k, s, a), (1.0 - a[0]) / 4.0))
 
 
 def test_termination_counted_as_absorbing_terminal_value_by_hand():

@@ -12,8 +12,9 @@ rollout is evaluated by critic i. Rollouts are deterministic (mean predictions, 
 policy action) so that eq. (5) is a smooth function of the planned actions.
 
 Not in the paper, off by default: with ``FilterConfig.terminal_value`` set, a fourth
-function ``termination(model_i, s, a) -> P(d = 1)`` makes a predicted termination an
-absorbing state of that safety value (see :func:`count_termination`).
+function ``dynamics_with_termination(model_i, s, a) -> (s', P(d = 1))`` (one forward pass
+for both) makes a predicted termination an absorbing state of that safety value (see
+:func:`count_termination`).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ class FilterFns(NamedTuple):
     dynamics: Callable
     safety_value: Callable
     policy: Callable
-    termination: Callable | None = None  # read only when terminal_value is set
+    dynamics_with_termination: Callable | None = None  # read only when terminal_value is set
 
 
 class FilterResult(NamedTuple):
@@ -65,20 +66,22 @@ def rollout_safety_values(plan, horizon: int, state, models, critics, fns: Filte
     steps apply the base policy pi_theta (eq. 5). A one-action plan [a_t] is the trigger's
     policy rollout from the sampled a_t (eq. 4). The split is static, so the policy is
     evaluated only where it acts. ``terminal_value`` None is the paper; a number applies
-    :func:`count_termination` with ``fns.termination``.
+    :func:`count_termination` with ``fns.dynamics_with_termination``.
     """
     n_planned = plan.shape[0]
     if not 1 <= n_planned <= horizon:
         raise ValueError(f"plan length {n_planned} must lie in [1, horizon={horizon}]")
     counts = terminal_value is not None
-    if counts and fns.termination is None:
-        raise ValueError("terminal_value is set but FilterFns.termination is None: the "
-                         "filter needs the model's termination probability to count it")
+    if counts and fns.dynamics_with_termination is None:
+        raise ValueError("terminal_value is set but FilterFns.dynamics_with_termination is "
+                         "None: the filter needs the model's termination probability")
 
     def one_member(model_i, critic_i):
         def transition(s, a):
-            s_next = fns.dynamics(model_i, s, a)
-            p_done = fns.termination(model_i, s, a) if counts else jnp.zeros(())
+            if counts:
+                s_next, p_done = fns.dynamics_with_termination(model_i, s, a)
+            else:
+                s_next, p_done = fns.dynamics(model_i, s, a), jnp.zeros(())
             return s_next, (s_next, a, p_done)
 
         def policy_step(s, _):

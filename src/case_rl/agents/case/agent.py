@@ -62,8 +62,13 @@ def filter_fns(params: CASEParams, cfg: CASEConfig) -> FilterFns:
         safety_value=lambda critic_i, s: apply_mlp(
             critic_i, critic_inputs(s, params.stats, cfg.critic))[..., 0],
         policy=lambda s: policy_mean_action(params.policy, s, cfg.actor, params.stats),
-        termination=lambda net_i, s, a: jax.nn.sigmoid(
-            predict_member(net_i, params.stats, s, a, cfg.model).term_logit))
+        dynamics_with_termination=lambda net_i, s, a: _next_and_termination(
+            predict_member(net_i, params.stats, s, a, cfg.model)))
+
+
+def _next_and_termination(pred):
+    # one forward pass for both: the unused outputs of predict_member are pruned by XLA
+    return pred.next_mean, jax.nn.sigmoid(pred.term_logit)
 
 
 def act_step(params: CASEParams, obs, key, cfg: CASEConfig, eps_safe: float, explore: bool,
