@@ -120,7 +120,8 @@ def in_recovery_set(values, eps_safe: float, pessimism: str = "max"):
 
 def safety_filter_objective(plan, horizon: int, state, models, critics, fns: FilterFns,
                             pessimism: str = "max", terminal_value: float | None = None):
-    """Eq. (5): sum over t' = t..t+H of the aggregated safety value."""
+    """Eq. (5): sum over t' = t..t+H of the aggregated safety value (termination counted
+    by :func:`count_termination` when ``terminal_value`` is set; not in the paper)."""
     values, _ = rollout_safety_values(plan, horizon, state, models, critics, fns,
                                       terminal_value)
     return aggregate_members(values, pessimism).sum()
