@@ -48,8 +48,8 @@ def test_case_decision_is_finite_and_in_the_box_on_1e5_wide_states(tiny_runs, ep
 
 
 def test_decision_counting_termination_is_finite_and_in_the_box(tiny_runs):
-    # filter.terminal_value reads the model's termination head inside eq. (5): the same
-    # guarantees hold, and on these states the trigger sees the terminal value
+    # filter.terminal_value reads the model's termination head in the trigger and eq. (5):
+    # the same guarantees hold on that path; eps_safe 0 makes the planner itself run
     agent, _ = load_agent(tiny_runs["case-s0"], ["filter.terminal_value=10",
                                                  "filter.eps_safe=0.0"])
     assert agent.cfg.filter.terminal_value == 10.0
