@@ -1,0 +1,60 @@
+"""Runs summarised in blocks of episodes, as a markdown table (the 50 000-step tables of
+docs/results.md): mean return, violations and mean filter rate per block, the mean of the
+last 5 episodes, the best episode and lambda at the end.
+
+    python scripts/block_table.py RUN_DIR [RUN_DIR ...] [--blocks 5]
+
+A run directory (``metrics.csv`` inside) or a metrics CSV itself (``docs/runs/...csv``).
+Each run is cut into ``--blocks`` equal runs of episodes (the last block takes the rest).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+
+def load(path: str) -> list[dict]:
+    p = Path(path)
+    with (p / "metrics.csv" if p.is_dir() else p).open() as f:
+        return list(csv.DictReader(f))
+
+
+def blocks(rows: list[dict], n: int) -> list[list[dict]]:
+    if not rows:
+        raise SystemExit("a run without episodes")
+    size = max(1, len(rows) // n)
+    cuts = [rows[i * size:(i + 1) * size] for i in range(n - 1)] + [rows[(n - 1) * size:]]
+    return [b for b in cuts if b]
+
+
+def _mean(rows, key):
+    return sum(float(r[key]) for r in rows) / len(rows)
+
+
+def row(name: str, rows: list[dict], n: int) -> str:
+    bs = blocks(rows, n)
+    ret = " / ".join(f"{_mean(b, 'episode_return'):.0f}" for b in bs)
+    viol = " / ".join(f"{sum(float(r['episode_cost']) for r in b):.0f}" for b in bs)
+    filt = " / ".join(f"{_mean(b, 'filter_rate'):.2f}" for b in bs)
+    last5 = _mean(rows[-5:], "episode_return")
+    best = max(float(r["episode_return"]) for r in rows)
+    lam = float(rows[-1]["lagrange_multiplier"])
+    return f"| {name} | {ret} | {viol} | {filt} | {last5:.0f} / {best:.0f} | {lam:.2f} |"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+")
+    ap.add_argument("--blocks", type=int, default=5)
+    args = ap.parse_args()
+    print("| run | mean return per block | violations per block | filter rate per block "
+          "| last 5 / best episode | lambda at the end |")
+    print("|---|---|---|---|---|---|")
+    for path in args.runs:
+        print(row(path, load(path), args.blocks))
+
+
+if __name__ == "__main__":
+    main()
