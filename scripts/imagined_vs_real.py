@@ -1,7 +1,7 @@
 """What the model imagines for the policy, against what the policy then does in the task.
 
     python scripts/imagined_vs_real.py RUN_DIR [--episodes 1] [--horizon 12] [--seed 100]
-        [--refit-model N]
+        [--refit-model N] [--action-scale S]
 
 Runs the run's newest policy (final_params.eqx, else the checkpoint) in the real task for
 ``--episodes`` exploration episodes without the filter (actions sampled, as in training),
@@ -12,6 +12,10 @@ then, from every state s_t of them with H steps left, compares H-step sums:
   error on the policy's own data, with nothing for the policy to exploit;
 - imagined: each member rolling the policy out from s_t as the actor's update does
   (sampled actions and next states, ``imagination.imagine``): what eq. (3) optimises.
+
+``--action-scale S`` also feeds the model the episode's actions times S from the same
+states: whether the model itself sees smaller actions as safer (on rwrl-quadruped, where the
+actions are joint targets, they are), i.e. whether a safer policy exists in the model.
 
 ``--refit-model N`` first trains the run's model N more steps on the run's checkpointed
 buffer, exactly as its per-episode model phase does (``model.updates_per_episode`` steps):
@@ -83,6 +87,7 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=12)
     ap.add_argument("--seed", type=int, default=100)
     ap.add_argument("--refit-model", type=int, default=0, metavar="N")
+    ap.add_argument("--action-scale", type=float, default=None, metavar="S")
     args = ap.parse_args()
     agent, cfg = load_agent(args.run_dir)
     if args.refit_model > 0:
@@ -116,7 +121,12 @@ def main() -> None:
         starts = jnp.asarray(o[:n])
         rr, rc = replay(starts, jnp.asarray(a[idx]))
         ir, ic = imagined(starts, jax.random.PRNGKey(args.seed))
-        rows.append({
+        scaled = {}
+        if args.action_scale is not None:
+            sr, sc = replay(starts, jnp.asarray(a[idx]) * args.action_scale)
+            scaled = {"sc_r": np.asarray(sr.sum(-1).mean(0)),
+                      "sc_c": np.asarray(sc.sum(-1).mean(0))}
+        rows.append({**scaled,
             "real_r": r[idx].sum(1), "real_c": c[idx].sum(1),
             "rep_r": np.asarray(rr.sum(-1).mean(0)), "rep_c": np.asarray(rc.sum(-1).mean(0)),
             "img_r": np.asarray(ir.sum(-1).mean(0)), "img_c": np.asarray(ic.sum(-1).mean(0)),
@@ -137,6 +147,10 @@ def main() -> None:
         print(f"{'  from safe starts only':<38} {cat['real_c'][s].mean():8.2f} "
               f"{cat['rep_c'][s].mean():8.2f} {cat['img_c'][s].mean():9.2f}"
               f"   (worst member imagined: {cat['img_c_worst'][s].mean():.2f})")
+    if "sc_c" in cat:
+        print(f"{f'model fed the actions x {args.action_scale:g}':<38} {'':>8} "
+              f"{cat['sc_c'].mean():8.2f}   violations (reward {cat['sc_r'].mean():.2f}); "
+              f"from safe starts {cat['sc_c'][s].mean() if s.any() else float('nan'):.2f}")
     for k in ("rep_r", "img_r"):
         if cat["real_r"].std() > 0 and cat[k].std() > 0:
             print(f"correlation of the reward sums, real vs {k[:3]}: "
