@@ -14,8 +14,8 @@ then, from every state s_t of them with H steps left, compares H-step sums:
   (sampled actions and next states, ``imagination.imagine``): what eq. (3) optimises.
 
 ``--action-scale S`` also feeds the model the episode's actions times S from the same
-states: whether the model itself sees smaller actions as safer (on rwrl-quadruped, where the
-actions are joint targets, they are), i.e. whether a safer policy exists in the model.
+states: whether the model sees smaller actions as safer (on rwrl-quadruped, whose actions
+are joint targets, the real task does), i.e. whether a safer policy exists in the model.
 
 ``--refit-model N`` first trains the run's model N more steps on the run's checkpointed
 buffer, exactly as its per-episode model phase does (``model.updates_per_episode`` steps):
