@@ -30,6 +30,8 @@ def blocks(rows: list[dict], n: int) -> list[list[dict]]:
 
 
 def _mean(rows, key):
+    if any(r.get(key) in (None, "") for r in rows):  # e.g. a baseline's CSV: no filter_rate
+        return float("nan")
     return sum(float(r[key]) for r in rows) / len(rows)
 
 

@@ -197,12 +197,9 @@ def test_metrics_have_heldout_model_nll(tiny_runs):
     assert any(h != float(r["model_nll"]) for h, r in zip(held, rows))
 
 
-def test_wandb_flag_without_wandb_is_a_clear_error(tmp_path, capsys):
-    try:
-        import wandb  # noqa: F401
-        pytest.skip("wandb is installed here; the error path needs it absent")
-    except ImportError:
-        pass
+def test_wandb_flag_without_wandb_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    # a None entry makes `import wandb` raise ImportError whether or not it is installed
+    monkeypatch.setitem(sys.modules, "wandb", None)
     assert main(["train", "--quiet", "--wandb", "--steps", "10", "--out", str(tmp_path / "r")]) == 2
     assert "pip install wandb" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()  # refused before anything is written
