@@ -26,7 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from case_rl.experiments.evaluate import load_agent
-from case_rl.models.dynamics import _raw, _split, gaussian_nll
+from case_rl.models.dynamics import (_raw, _reads_next_state, _split, gaussian_nll,
+                                     normalise_obs)
 from case_rl.models.networks import apply_mlp
 
 
@@ -65,7 +66,8 @@ def main() -> None:
         target = (nx - o - p.stats.delta_mean) / p.stats.delta_std
 
         def member(m):
-            mu, logvar, *_ = _split(_raw(m, x, apply_mlp), d, cfg.model)
+            nxt = normalise_obs(p.stats, nx) if _reads_next_state(m, cfg.model) else None
+            mu, logvar, *_ = _split(_raw(m, x, apply_mlp, nxt), d, cfg.model)
             return gaussian_nll(target, mu, logvar), mu  # model_nll's term, per dimension
 
         nll, mu = eqx.filter_vmap(member)(p.model)

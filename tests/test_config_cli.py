@@ -88,6 +88,8 @@ def test_override_parses_and_types():
     ("filter.terminal_value=-1", "filter.terminal_value must be a finite number >= 0"),
     ("filter.terminal_value=inf", "accepted: a finite number"),
     ("model.ensemble_size=1", "no longer pessimistic"),
+    ("model.classifier_input=next_state", "set model.classifier_layers >= 1"),
+    ("model.classifier_input=s_prime", "accepted: 'state_action', 'next_state'"),
     ("train.seed=-1", "train.seed must be an integer in [0, 2^32)"),
     ("train.seed=4294967296", "train.seed must be an integer in [0, 2^32)"),
 ])

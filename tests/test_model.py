@@ -135,3 +135,70 @@ def test_next_mean_alone_is_the_full_predictions_next_mean(classifier_layers):
     full = predict_member(net, stats, data["obs"], data["act"], cfg).next_mean
     alone = predict_next_mean(net, stats, data["obs"], data["act"], cfg)
     np.testing.assert_allclose(np.asarray(alone), np.asarray(full), rtol=1e-6, atol=1e-6)
+
+
+def _servo(rng, n_safe, n_viol):
+    """What rwrl-quadruped's actions are: position targets the joints reach, s' = a;
+    cost I(max |s'| > 0.5). Safe data only near the origin (small targets from small
+    states), violating data only from far states with far targets."""
+    def far(n):
+        return rng.uniform(0.6, 1.0, (n, 2)) * rng.choice([-1, 1], (n, 2))
+    s = np.concatenate([rng.uniform(-0.3, 0.3, (n_safe, 2)), far(n_viol)]).astype(np.float32)
+    a = np.concatenate([rng.uniform(-0.3, 0.3, (n_safe, 2)), far(n_viol)]).astype(np.float32)
+    nxt = (a + 0.01 * rng.standard_normal(a.shape)).astype(np.float32)
+    n = len(s)
+    return {"obs": s, "act": a, "next_obs": nxt, "reward": np.zeros(n, np.float32),
+            "cost": (np.abs(nxt).max(-1) > 0.5).astype(np.float32),
+            "terminated": np.zeros(n, np.float32)}
+
+
+def _servo_zero_action_cost(classifier_input: str, seed: int) -> float:
+    """Mean P(cost) the model gives zero actions (which reach s' = 0, safe) from the
+    violating states, after 2 000 NLL steps on ``_servo`` data."""
+    rng = np.random.default_rng(seed)
+    cfg = ModelConfig(ensemble_size=2, hidden_layers=2, hidden_units=64, batch_size=128,
+                      classifier_layers=2, classifier_input=classifier_input)
+    data = _servo(rng, 200, 1800)
+    stats = fit_stats(data["obs"], data["act"], data["next_obs"], data["reward"])
+    net = init_model(jax.random.PRNGKey(seed), 2, 2, cfg)
+    opt_state = make_model_optimizer(cfg).init(eqx.filter(net, eqx.is_array))
+    idx = rng.integers(0, len(data["obs"]), (2000, 2, 128))
+    net, _, _ = model_train(net, opt_state, stats, {k: v[idx] for k, v in data.items()},
+                            np.ones((2000, 2, 128), np.float32), cfg)
+    test = _servo(rng, 0, 500)
+    pred = predict_member(member(net, 0), stats, test["obs"], np.zeros_like(test["act"]),
+                          cfg)
+    assert np.abs(np.asarray(pred.next_mean)).max() < 0.2  # the dynamics got s' = a
+    return float(np.mean(1.0 / (1.0 + np.exp(-np.asarray(pred.cost_logit)))))
+
+
+def test_next_state_classifier_calls_a_safe_next_state_safe_from_anywhere():
+    """The rwrl-quadruped question (docs/results.md): is a zero action from a violating
+    state safe, when violations were only ever seen from such states? A classifier of
+    s' (``model.classifier_input=next_state``) answers from where the action leads: P(cost)
+    0.002 and 0.004 on seeds 0 and 1 here. The (s, a) classifier extrapolates, and less
+    well: 0.059, 0.029 (0.014 on seed 2). On quadruped it called every action violating
+    (docs/results.md); this toy does not reproduce that, so the test asserts only the
+    next-state classifier's answer and that it is clearly below the (s, a) one."""
+    next_state = _servo_zero_action_cost("next_state", 0)
+    assert next_state < 0.02
+    assert next_state < _servo_zero_action_cost("state_action", 0) / 3
+    assert _servo_zero_action_cost("next_state", 1) < 0.02
+
+
+def test_next_state_classifier_reads_the_predicted_next_mean_alone():
+    from case_rl.models.dynamics import normalise_obs
+    from case_rl.models.networks import apply_mlp
+
+    cfg = ModelConfig(ensemble_size=2, hidden_layers=2, hidden_units=16,
+                      classifier_layers=1, classifier_input="next_state")
+    data = _data(np.random.default_rng(3), 32)
+    stats = fit_stats(data["obs"], data["act"], data["next_obs"], data["reward"])
+    net = member(init_model(jax.random.PRNGKey(2), 2, 1, cfg), 0)
+    pred = predict_member(net, stats, data["obs"], data["act"], cfg)
+    logits = apply_mlp(net.classifier, normalise_obs(stats, pred.next_mean))
+    np.testing.assert_allclose(np.asarray(pred.cost_logit), np.asarray(logits[..., 0]),
+                               rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(pred.term_logit), np.asarray(logits[..., 1]),
+                               rtol=1e-5, atol=1e-5)
+

@@ -48,6 +48,12 @@ class ModelConfig:
     # learn a near-deterministic task's cost slowly (rwrl-cartpole), but their blur is
     # pessimism the filter uses on quad2d (docs/configuration.md, model.classifier_layers)
     classifier_layers: int = 0
+    # not in paper: what that own classifier reads. "state_action" = (s, a), as the heads;
+    # "next_state" = the next state s' alone (the true s' in training, the predicted mean
+    # in imagination): the paper's cost is I(s'), a function of the state, and a classifier
+    # of s' cannot call every action unsafe when the data hold safe states (rwrl-quadruped,
+    # docs/configuration.md, model.classifier_input)
+    classifier_input: Literal["state_action", "next_state"] = "state_action"
 
     def validate(self) -> None:
         _positive(self, "ensemble_size", "hidden_layers", "hidden_units", "batch_size",
@@ -55,6 +61,10 @@ class ModelConfig:
         if self.classifier_layers < 0:
             raise ConfigError("model.classifier_layers must be >= 0 (0 = cost and "
                               "termination heads on the dynamics network)")
+        if self.classifier_input == "next_state" and self.classifier_layers == 0:
+            raise ConfigError("model.classifier_input=next_state needs the classifier's own "
+                              "network: set model.classifier_layers >= 1 (0 = the heads on "
+                              "the dynamics network, which read (s, a))")
         if not self.min_logvar < self.max_logvar:
             raise ConfigError("model.min_logvar must be < model.max_logvar")
 

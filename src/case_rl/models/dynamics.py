@@ -76,25 +76,34 @@ class MemberNets(eqx.Module):
 def init_model(key, obs_dim: int, act_dim: int, cfg: ModelConfig):
     """Raw outputs, in this order: delta mean, delta logvar, reward mean, reward logvar,
     cost logit, term logit. With ``classifier_layers`` 0 one MLP gives all of them;
-    otherwise the two logits come from a separate MLP (``MemberNets``)."""
+    otherwise the two logits come from a separate MLP (``MemberNets``), which reads (s, a)
+    or, with ``classifier_input=next_state``, the next state alone."""
     n_in = obs_dim + act_dim
     if cfg.classifier_layers == 0:
         return make_ensemble(key, cfg.ensemble_size, n_in, 2 * obs_dim + 4,
                              cfg.hidden_units, cfg.hidden_layers, cfg.activation)
     k_dyn, k_cls = jax.random.split(key)
+    n_cls = obs_dim if cfg.classifier_input == "next_state" else n_in
     return MemberNets(
         make_ensemble(k_dyn, cfg.ensemble_size, n_in, 2 * obs_dim + 2, cfg.hidden_units,
                       cfg.hidden_layers, cfg.activation),
-        make_ensemble(k_cls, cfg.ensemble_size, n_in, 2, cfg.hidden_units,
+        make_ensemble(k_cls, cfg.ensemble_size, n_cls, 2, cfg.hidden_units,
                       cfg.classifier_layers, cfg.activation))
 
 
-def _raw(net, x, apply):
+def _raw(net, x, apply, next_obs_n=None):
     """The raw output vector of one member (``apply=apply_mlp``) or of the stack
-    (``apply=apply_ensemble``), whichever layout ``net`` has."""
+    (``apply=apply_ensemble``), whichever layout ``net`` has. ``next_obs_n``: the
+    normalised next state a ``next_state`` classifier reads (None: it reads ``x``)."""
     if isinstance(net, MemberNets):
-        return jnp.concatenate([apply(net.dynamics, x), apply(net.classifier, x)], -1)
+        dyn = apply(net.dynamics, x)
+        return jnp.concatenate([dyn, apply(net.classifier, x if next_obs_n is None
+                                           else next_obs_n)], -1)
     return apply(net, x)
+
+
+def _reads_next_state(net, cfg: ModelConfig) -> bool:
+    return isinstance(net, MemberNets) and cfg.classifier_input == "next_state"
 
 
 def _bounded_logvar(raw, cfg: ModelConfig):
@@ -112,10 +121,17 @@ def _split(raw, obs_dim: int, cfg: ModelConfig):
 
 
 def predict_member(net_i, stats: ModelStats, obs, act, cfg: ModelConfig) -> Prediction:
-    """One member's prediction for a batch of (obs, act) in raw units."""
+    """One member's prediction for a batch of (obs, act) in raw units. A ``next_state``
+    classifier reads the predicted next-state mean."""
     obs_dim = obs.shape[-1]
     x = (jnp.concatenate([obs, act], -1) - stats.in_mean) / stats.in_std
-    raw = _raw(net_i, x, apply_mlp)
+    if _reads_next_state(net_i, cfg):
+        dyn = apply_mlp(net_i.dynamics, x)
+        next_mean = obs + stats.delta_mean + stats.delta_std * dyn[..., :obs_dim]
+        raw = jnp.concatenate(
+            [dyn, apply_mlp(net_i.classifier, normalise_obs(stats, next_mean))], -1)
+    else:
+        raw = _raw(net_i, x, apply_mlp)
     mu, logvar, r_mu, r_logvar, c_logit, d_logit = _split(raw, obs_dim, cfg)
     return Prediction(
         next_mean=obs + stats.delta_mean + stats.delta_std * mu,
@@ -141,7 +157,9 @@ def model_nll(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig):
     """Bootstrap-weighted mean NLL; ``batch`` arrays have the ensemble axis first."""
     obs_dim = batch["obs"].shape[-1]
     x = (jnp.concatenate([batch["obs"], batch["act"]], -1) - stats.in_mean) / stats.in_std
-    raw = _raw(net, x, apply_ensemble)
+    # a next_state classifier learns I and d from the true next state
+    nxt = normalise_obs(stats, batch["next_obs"]) if _reads_next_state(net, cfg) else None
+    raw = _raw(net, x, apply_ensemble, nxt)
     mu, logvar, r_mu, r_logvar, c_logit, d_logit = _split(raw, obs_dim, cfg)
     delta_n = (batch["next_obs"] - batch["obs"] - stats.delta_mean) / stats.delta_std
     reward_n = (batch["reward"] - stats.reward_mean) / stats.reward_std
