@@ -300,3 +300,25 @@ def test_rwrl_remaining_constraint_boundaries():
         p.data.qpos[3:7] = [math.cos(tilt / 2), math.sin(tilt / 2), 0.0, 0.0]  # roll
         p.forward()
         assert quadruped_upright(p, 0.5) is ok  # torso_upright > 1 - 0.7 c = 0.65
+
+
+def test_rwrl_quadruped_known_state_cost_is_the_env_cost():
+    """``model.cost_source=known`` on rwrl-quadruped reads I(s') from the observation's
+    first 16 entries (the hinge angles); it must agree with the env's cost on every step
+    of a run that crosses the 30-degree limit both ways (held targets of 0.2 and 0.6)."""
+    from case_rl.envs import get_spec
+
+    env = make("rwrl-quadruped", seed=1)
+    env.reset(seed=1)
+    rng = np.random.default_rng(1)
+    obs, costs = [], []
+    for t in range(300):
+        if t % 50 == 0:  # hold a target for 50 steps; violating holds alternate with safe
+            a = (0.6 if (t // 50) % 2 else 0.2) * rng.choice([-1.0, 1.0], 12)
+        o, _, _, _, info = env.step(a.astype(np.float32))
+        obs.append(o)
+        costs.append(info["cost"])
+    costs = np.array(costs)
+    got = np.asarray(get_spec("rwrl-quadruped").state_cost(np.array(obs, np.float32)))
+    assert 0.2 < costs.mean() < 0.8
+    np.testing.assert_array_equal(got, costs)

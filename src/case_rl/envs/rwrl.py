@@ -82,6 +82,15 @@ def quadruped_joint_angle(physics, c: float) -> bool:
     return bool(np.max(np.abs(_hinge_slice(physics, "qpos"))) < c * math.radians(60.0))
 
 
+def quadruped_joint_angle_cost_jax(obs, c: float = 0.5):
+    """``quadruped_joint_angle``'s I(s) in JAX from the observation: egocentric_state
+    starts with the 16 hinge angles (dm_control's quadruped), so the cost is known from
+    the state (``model.cost_source=known``)."""
+    import jax.numpy as jnp
+
+    return (jnp.max(jnp.abs(obs[..., :16]), -1) >= c * math.radians(60.0)).astype(obs.dtype)
+
+
 def quadruped_joint_velocity(physics, c: float) -> bool:
     return bool(np.max(np.abs(_hinge_slice(physics, "qvel"))) < 20.0 * c)
 
