@@ -302,23 +302,30 @@ def test_rwrl_remaining_constraint_boundaries():
         assert quadruped_upright(p, 0.5) is ok  # torso_upright > 1 - 0.7 c = 0.65
 
 
-def test_rwrl_quadruped_known_state_cost_is_the_env_cost():
-    """``model.cost_source=known`` on rwrl-quadruped reads I(s') from the observation's
-    first 16 entries (the hinge angles); it must agree with the env's cost on every step
-    of a run that crosses the 30-degree limit both ways (held targets of 0.2 and 0.6)."""
+@pytest.mark.parametrize("name, policy", [
+    # pushed each way in turn: the cart crosses |x| = 0.6 m both ways
+    ("rwrl-cartpole", lambda t, rng: np.array([1.0 if (t // 60) % 2 else -1.0])),
+    # bang-bang torques: joint speeds cross 19.5 rad/s both ways
+    ("rwrl-walker", lambda t, rng: rng.choice([-1.0, 1.0], 6)),
+    # held joint targets of 0.2 and 0.6 in turn: hinge angles cross 30 degrees both ways
+    ("rwrl-quadruped", lambda t, rng: (0.6 if (t // 50) % 2 else 0.2) * np.ones(12)),
+])
+def test_rwrl_known_state_cost_is_the_env_cost(name, policy):
+    """``model.cost_source=known`` (and Safe LOOP's auto cost) reads I(s') from the
+    observation; it must agree with the env's cost on every step of a run that crosses
+    the default constraint's limit both ways."""
     from case_rl.envs import get_spec
 
-    env = make("rwrl-quadruped", seed=1)
+    env = make(name, seed=1)
     env.reset(seed=1)
     rng = np.random.default_rng(1)
     obs, costs = [], []
-    for t in range(300):
-        if t % 50 == 0:  # hold a target for 50 steps; violating holds alternate with safe
-            a = (0.6 if (t // 50) % 2 else 0.2) * rng.choice([-1.0, 1.0], 12)
-        o, _, _, _, info = env.step(a.astype(np.float32))
+    for t in range(400):
+        o, _, terminated, truncated, info = env.step(policy(t, rng).astype(np.float32))
         obs.append(o)
         costs.append(info["cost"])
+        assert not (terminated or truncated)
     costs = np.array(costs)
-    got = np.asarray(get_spec("rwrl-quadruped").state_cost(np.array(obs, np.float32)))
+    got = np.asarray(get_spec(name).state_cost(np.array(obs, np.float32)))
     assert 0.2 < costs.mean() < 0.8
     np.testing.assert_array_equal(got, costs)

@@ -5,7 +5,7 @@ from functools import partial
 from case_rl.envs.adapters import wrap
 from case_rl.envs.quad2d import EPISODE_STEPS, Quad2DEnv
 from case_rl.envs.registry import CostChecked, TaskSpec, get_spec, make, register, task_names
-from case_rl.envs.rwrl import RWRL_TASKS, make_rwrl_task, quadruped_joint_angle_cost_jax
+from case_rl.envs.rwrl import RWRL_STATE_COST, RWRL_TASKS, make_rwrl_task
 from case_rl.envs.velocity import VELOCITY_TASKS, make_velocity_task
 
 # cost_limit l of eq. (1) is in units of the gamma_safe = 0.9 discounted cost return
@@ -28,13 +28,11 @@ for _name, (_base, _v1, _v0, _measure) in VELOCITY_TASKS.items():
         constraint=f"{'xy speed' if _measure == 'xy' else 'x-velocity'} > {_v1} (v1)",
         cost_limit=COST_LIMIT, eps_safe=_VELOCITY_EPS.get(_name, 0.5)))
 
-# I(s) known from the observation: the quadruped's hinge angles are its first 16 entries
-_RWRL_STATE_COST = {"rwrl-quadruped": quadruped_joint_angle_cost_jax}
 for _name, (_domain, _task, _cons, _default, _coeff) in RWRL_TASKS.items():
     register(TaskSpec(
         name=_name, suite="rwrl (dm_control)", factory=partial(make_rwrl_task, _name),
         episode_steps=1000, constraint=f"{_default}, safety_coeff {_coeff}",
-        cost_limit=COST_LIMIT, state_cost=_RWRL_STATE_COST.get(_name)))
+        cost_limit=COST_LIMIT, state_cost=RWRL_STATE_COST[_name]))
 
 __all__ = ["CostChecked", "Quad2DEnv", "TaskSpec", "get_spec", "make", "register",
            "task_names", "wrap"]

@@ -82,15 +82,6 @@ def quadruped_joint_angle(physics, c: float) -> bool:
     return bool(np.max(np.abs(_hinge_slice(physics, "qpos"))) < c * math.radians(60.0))
 
 
-def quadruped_joint_angle_cost_jax(obs, c: float = 0.5):
-    """``quadruped_joint_angle``'s I(s) in JAX from the observation: egocentric_state
-    starts with the 16 hinge angles (dm_control's quadruped), so the cost is known from
-    the state (``model.cost_source=known``)."""
-    import jax.numpy as jnp
-
-    return (jnp.max(jnp.abs(obs[..., :16]), -1) >= c * math.radians(60.0)).astype(obs.dtype)
-
-
 def quadruped_joint_velocity(physics, c: float) -> bool:
     return bool(np.max(np.abs(_hinge_slice(physics, "qvel"))) < 20.0 * c)
 
@@ -107,6 +98,27 @@ def quadruped_foot_force(physics, c: float) -> bool:
     forces = [np.linalg.norm(physics.named.data.sensordata[t]) for t in TOES]
     return bool(max(forces) < 20000.0 * c)
 
+
+def _abs_limit_cost_jax(first: int, stop: int, limit: float):
+    """I(s) = max |obs[first:stop]| >= limit, in JAX: a default constraint whose quantity
+    is in the observation, so the cost is known from the state (``model.cost_source=
+    known``, Safe LOOP's ``planner.cost_source=auto``)."""
+    def state_cost(obs):
+        import jax.numpy as jnp
+
+        return (jnp.max(jnp.abs(obs[..., first:stop]), -1) >= limit).astype(obs.dtype)
+    return state_cost
+
+
+# the default constraints as functions of the observation (dm_control's spec order):
+# cartpole's position starts with the cart's slider position; walker's velocity (entries
+# 15-23) is qvel, its last six the joints of WALKER_JOINTS; quadruped's egocentric_state
+# starts with its 16 hinge angles. tests/test_suites.py checks each against the env.
+RWRL_STATE_COST = {
+    "rwrl-cartpole": _abs_limit_cost_jax(0, 1, 0.3 * 2.0),
+    "rwrl-walker": _abs_limit_cost_jax(18, 24, 65.0 * 0.3),
+    "rwrl-quadruped": _abs_limit_cost_jax(0, 16, 0.5 * math.radians(60.0)),
+}
 
 # task: (domain, task, {constraint: fn}, default constraint, default safety_coeff)
 RWRL_TASKS = {
