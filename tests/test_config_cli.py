@@ -105,10 +105,11 @@ def test_cli_errors(capsys, tmp_path):
     assert main(["train", "--set", "filter.foo=1", "--out", str(tmp_path / "y")]) == 2
     assert "unknown config key 'filter.foo'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
-    assert main(["train", "--task", "rwrl-cartpole", "--set", "model.cost_source=known",
-                 "--out", str(tmp_path / "z")]) == 2
+    assert main(["train", "--task", "SafetyHopperVelocity-v1", "--set",
+                 "model.cost_source=known", "--out", str(tmp_path / "z")]) == 2
     err = capsys.readouterr().err
-    assert "'rwrl-cartpole' has no known cost function" in err and "quad2d-stab" in err
+    assert "'SafetyHopperVelocity-v1' has no known cost function" in err
+    assert "quad2d-stab" in err and "rwrl-quadruped" in err
     assert main(["train", "--set", "model.cost_source=true", "--out", str(tmp_path / "w")]) == 2
     assert "model.cost_source" in capsys.readouterr().err
 
