@@ -1,7 +1,7 @@
 """What the model imagines for the policy, against what the policy then does in the task.
 
     python scripts/imagined_vs_real.py RUN_DIR [--episodes 1] [--horizon 12] [--seed 100]
-        [--refit-model N] [--action-scale S]
+        [--refit-model N] [--action-scale S] [--known-cost]
 
 Runs the run's newest policy (final_params.eqx, else the checkpoint) in the real task for
 ``--episodes`` exploration episodes without the filter (actions sampled, as in training),
@@ -16,6 +16,11 @@ then, from every state s_t of them with H steps left, compares H-step sums:
 ``--action-scale S`` also feeds the model the episode's actions times S from the same
 states: whether the model sees smaller actions as safer (on rwrl-quadruped, whose actions
 are joint targets, the real task does), i.e. whether a safer policy exists in the model.
+
+Costs are what the run's actor used: the cost head's P(I(s') = 1), or the task's I(s) of
+each predicted state where the run has ``model.cost_source=known``. ``--known-cost`` uses
+the task's I(s) of the predicted states for any run: with it, a gap left between "real"
+and "replay" is the dynamics' error, not the cost head's.
 
 ``--refit-model N`` first trains the run's model N more steps on the run's checkpointed
 buffer, exactly as its per-episode model phase does (``model.updates_per_episode`` steps):
@@ -36,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from case_rl.agents.case.agent import known_state_cost
 from case_rl.agents.case.imagination import imagine
 from case_rl.data.replay import ReplayBuffer
 from case_rl.envs import make
@@ -88,8 +94,13 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=100)
     ap.add_argument("--refit-model", type=int, default=0, metavar="N")
     ap.add_argument("--action-scale", type=float, default=None, metavar="S")
+    ap.add_argument("--known-cost", action="store_true",
+                    help="the task's I(s) of the predicted states instead of the cost head")
     args = ap.parse_args()
     agent, cfg = load_agent(args.run_dir)
+    if args.known_cost:
+        cfg = cfg.with_overrides(["model.cost_source=known"])
+    cost_fn = known_state_cost(cfg)  # None: the cost head
     if args.refit_model > 0:
         refit_model(agent, cfg, args.run_dir, args.refit_model)
     p, H = agent.params, args.horizon
@@ -99,7 +110,9 @@ def main() -> None:
         def member(m):
             def step(s, a):
                 pred = predict_member(m, p.stats, s, a, cfg.model)
-                return pred.next_mean, (pred.reward_mean, jax.nn.sigmoid(pred.cost_logit))
+                cost = (jax.nn.sigmoid(pred.cost_logit) if cost_fn is None
+                        else cost_fn(pred.next_mean))
+                return pred.next_mean, (pred.reward_mean, cost)
             _, (rw, cs) = jax.lax.scan(step, starts, jnp.swapaxes(actions, 0, 1))
             return rw.T, cs.T
         return eqx.filter_vmap(member)(p.model)
@@ -108,7 +121,8 @@ def main() -> None:
     def imagined(starts, key):  # -> rewards, costs [B, N, H]
         keys = jax.random.split(key, cfg.model.ensemble_size)
         traj = eqx.filter_vmap(lambda m, k: imagine(p.policy, m, p.stats, starts, k, H,
-                                                    cfg.actor, cfg.model))(p.model, keys)
+                                                    cfg.actor, cfg.model, cost_fn=cost_fn))(
+            p.model, keys)
         return jnp.swapaxes(traj.rewards, 1, 2), jnp.swapaxes(traj.costs, 1, 2)
 
     rows = []
@@ -136,7 +150,8 @@ def main() -> None:
     cat = {k: np.concatenate([row[k] for row in rows]) for k in rows[0]}
     n = len(cat["real_r"])
     print(f"{args.run_dir}: {n} start states from {len(rows)} exploration episode(s) "
-          f"without the filter, H = {H}")
+          f"without the filter, H = {H}; costs: "
+          f"{'cost head' if cost_fn is None else 'the task I(s) of the predicted states'}")
     print(f"{'':<38} {'real':>8} {'replay':>8} {'imagined':>9}")
     print(f"{'reward, H-step sum (mean over starts)':<38} {cat['real_r'].mean():8.2f} "
           f"{cat['rep_r'].mean():8.2f} {cat['img_r'].mean():9.2f}")
