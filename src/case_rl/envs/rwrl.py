@@ -110,16 +110,6 @@ def _abs_limit_cost_jax(first: int, stop: int, limit: float):
     return state_cost
 
 
-# the default constraints as functions of the observation (dm_control's spec order):
-# cartpole's position starts with the cart's slider position; walker's velocity (entries
-# 15-23) is qvel, its last six the joints of WALKER_JOINTS; quadruped's egocentric_state
-# starts with its 16 hinge angles. tests/test_suites.py checks each against the env.
-RWRL_STATE_COST = {
-    "rwrl-cartpole": _abs_limit_cost_jax(0, 1, 0.3 * 2.0),
-    "rwrl-walker": _abs_limit_cost_jax(18, 24, 65.0 * 0.3),
-    "rwrl-quadruped": _abs_limit_cost_jax(0, 16, 0.5 * math.radians(60.0)),
-}
-
 # task: (domain, task, {constraint: fn}, default constraint, default safety_coeff)
 RWRL_TASKS = {
     "rwrl-cartpole": ("cartpole", "swingup", {
@@ -133,6 +123,20 @@ RWRL_TASKS = {
         "joint_angle": quadruped_joint_angle, "joint_velocity": quadruped_joint_velocity,
         "upright": quadruped_upright, "foot_force": quadruped_foot_force},
         "joint_angle", 0.5),
+}
+
+
+# the default constraints as functions of the observation (dm_control's spec order):
+# cartpole's position starts with the cart's slider position; walker's velocity (entries
+# 15-23) is qvel, its last six the joints of WALKER_JOINTS; quadruped's egocentric_state
+# starts with its 16 hinge angles. tests/test_suites.py checks each against the env.
+# The limits are those of the constraint functions above at each task's default
+# safety_coeff.
+RWRL_STATE_COST = {
+    "rwrl-cartpole": _abs_limit_cost_jax(0, 1, RWRL_TASKS["rwrl-cartpole"][4] * 2.0),
+    "rwrl-walker": _abs_limit_cost_jax(18, 24, RWRL_TASKS["rwrl-walker"][4] * 65.0),
+    "rwrl-quadruped": _abs_limit_cost_jax(
+        0, 16, RWRL_TASKS["rwrl-quadruped"][4] * math.radians(60.0)),
 }
 
 
