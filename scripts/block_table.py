@@ -53,8 +53,10 @@ def step_blocks(rows: list[dict], size: int) -> list[list[dict]]:
     if not rows:
         raise SystemExit("a run without episodes")
     out: dict[int, list[dict]] = {}
+    # a run's last episode may end a few steps past its budget: it stays in the last block
+    last = max(0, (int(rows[-1]["env_steps"]) // size) * size - 1) // size
     for r in rows:
-        out.setdefault((int(r["env_steps"]) - 1) // size, []).append(r)
+        out.setdefault(min((int(r["env_steps"]) - 1) // size, last), []).append(r)
     return [out[k] for k in sorted(out)]
 
 
