@@ -166,6 +166,28 @@ class Config:
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
+    def differences(self, saved: dict[str, Any], ignore=("train.total_steps",)) -> dict:
+        """``{"section.key": (saved value, this config's value)}`` for every key where the
+        config ``saved`` (a ``to_dict()``) differs from this one, the algorithm included;
+        ``ignore``: keys that may differ (a run's budget may grow). Keys ``saved`` lacks
+        (added to case-rl after it was written) take their defaults and are not compared."""
+        current = json.loads(json.dumps(self.to_dict()))  # as config.json holds it
+        out = {}
+        if saved.get("algo", "case") != current["algo"]:
+            out["algo"] = (saved.get("algo", "case"), current["algo"])
+        for section in sorted(saved):
+            if section == "algo":
+                continue
+            old, new = saved[section], current.get(section)
+            if not (isinstance(old, dict) and isinstance(new, dict)):
+                out[section] = (old, new)
+                continue
+            for k in sorted(old):
+                key = f"{section}.{k}"
+                if key not in ignore and old.get(k) != new.get(k):
+                    out[key] = (old.get(k), new.get(k))
+        return out
+
     @classmethod
     def from_dict(cls, d: dict[str, Any]):
         d = dict(d)

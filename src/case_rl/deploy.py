@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from case_rl.errors import CaseRLError, InputError, RunFilesError
+from case_rl.errors import CaseRLError, RunFilesError, SafetyFilterError, filter_failure_message
+from case_rl.validation import as_float32_observation
 
 FORMAT = "case-rl-policy-v1"
 
@@ -34,28 +35,49 @@ class DeployedPolicy:
         from jax import export
 
         self.meta = meta
-        self.obs_dim, self.act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
+        try:
+            self.obs_dim, self.act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
+            self.low = np.broadcast_to(np.asarray(meta["action_low"], np.float32),
+                                       (self.act_dim,))
+            self.high = np.broadcast_to(np.asarray(meta["action_high"], np.float32),
+                                        (self.act_dim,))
+        except (KeyError, TypeError, ValueError) as e:
+            raise DeployError(f"meta.json: obs_dim, act_dim, action_low, action_high must be "
+                              f"numbers ({e}); export the run again") from None
         self._act = export.deserialize(bytearray(act_blob))
         self._policy = export.deserialize(bytearray(policy_blob))
 
     def act(self, obs, use_filter: bool = True):
-        obs = np.asarray(obs, np.float32)
-        if obs.shape != (self.obs_dim,):
-            raise InputError(f"observation shape {obs.shape} != ({self.obs_dim},) expected by "
-                             f"this policy (task {self.meta['task']!r})")
-        if not np.all(np.isfinite(obs)):
-            raise InputError(f"observation has NaN/inf entries: {obs}")
+        obs = as_float32_observation(obs, self.obs_dim, f" (task {self.meta['task']!r})")
         fn = self._act if use_filter else self._policy
-        action, policy_action, triggered, worst = fn.call(obs)
+        action, policy_action, triggered, worst = (np.asarray(x) for x in fn.call(obs))
+        if use_filter and bool(triggered) and not np.all(np.isfinite(action)):
+            # a non-finite safety value triggers and certifies nothing (fail closed)
+            raise SafetyFilterError(filter_failure_message(obs, float(worst)),
+                                    policy_action, float(worst))
         if not np.all(np.isfinite(action)):
             # never hand a robot NaN: parameters that export accepted cannot produce one
             # from a finite state unless they were altered or the network overflowed
-            raise DeployError(f"the policy returned a non-finite action {np.asarray(action)} "
-                              f"for a finite observation; its parameters have diverged or "
-                              f"overflow float32 at this state; do not use this artifact")
-        info = {"intervened": bool(triggered), "policy_action": np.asarray(policy_action),
+            raise DeployError(f"the policy returned a non-finite action {action} for a "
+                              f"finite observation; its parameters overflow float32 at this "
+                              f"state (max |obs| = {float(np.max(np.abs(obs))):.3g}) or were "
+                              "altered; do not use this artifact there")
+        self._check_action(action)
+        info = {"intervened": bool(triggered), "policy_action": policy_action,
                 "worst_safety_value": float(worst)}
-        return np.asarray(action), info
+        return action, info
+
+    def _check_action(self, action: np.ndarray) -> None:
+        # nothing is clipped: an action of the wrong shape or outside the box the policy
+        # was trained on means the artifact is not what export wrote
+        if action.shape != (self.act_dim,):
+            raise DeployError(f"the artifact returned an action of shape {action.shape}, "
+                              f"not ({self.act_dim},) as its meta.json says; it was altered "
+                              "or is damaged: export the run again")
+        if np.any(action < self.low) or np.any(action > self.high):
+            raise DeployError(f"the artifact returned the action {action}, outside its box "
+                              f"[{self.low}, {self.high}]; nothing is clipped: it was altered "
+                              "or is damaged: export the run again")
 
 
 def load(path: str | Path) -> DeployedPolicy:

@@ -17,6 +17,33 @@ class TrainingDivergedError(CaseRLError, RuntimeError):
     multiplier above ``actor.max_lagrange``); nothing of that update was kept."""
 
 
+class SafetyFilterError(CaseRLError, RuntimeError):
+    """The safety mechanism could not certify any action at this state (a non-finite
+    safety value or plan): it fails closed, so no action is returned. Raised by the agents'
+    ``act`` (training, evaluation) and by ``case_rl.deploy`` alike; ``policy_action`` is
+    the task policy's proposal (not certified), for logging."""
+
+    def __init__(self, message: str, policy_action=None, worst_value=float("nan")):
+        super().__init__(message)
+        self.policy_action, self.worst_value = policy_action, worst_value
+
+
+def filter_failure_message(obs, worst_value) -> str:
+    """The one message both the trainer and deploy give for an uncertified decision."""
+    import numpy as np
+
+    obs = np.asarray(obs, np.float64)
+    big = float(np.max(np.abs(obs))) if obs.size else 0.0
+    cause = (f"the observation is of extreme magnitude (max |x| = {big:.3g}), beyond what the "
+             "networks can evaluate in float32" if big > 1e15 else
+             "the safety critic, model or policy overflows at this state (diverged or "
+             "altered parameters)")
+    return (f"safety filter: the safety value along the look-ahead is {worst_value!r} or the "
+            f"recovery plan is non-finite, so no action can be certified safe here and none "
+            f"is returned (the filter fails closed); {cause}. On a robot, catch "
+            "SafetyFilterError and apply your own known-safe action (stop, hold)")
+
+
 class InputError(CaseRLError, ValueError):
     """A value handed to case-rl is not accepted (an observation, an action, a shape)."""
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
-from case_rl.errors import InputError
+from case_rl.validation import as_float32_observation
 
 
 class ActInfo(NamedTuple):
@@ -62,9 +62,4 @@ class Agent(Protocol):
 
 def check_observation(obs, obs_dim: int) -> np.ndarray:
     """A float32 observation of the agent's shape, finite, or a clear error."""
-    obs = np.asarray(obs, np.float32)
-    if obs.shape != (obs_dim,):
-        raise InputError(f"observation shape {obs.shape} != ({obs_dim},)")
-    if not np.all(np.isfinite(obs)):
-        raise InputError(f"observation has NaN/inf entries: {obs}")
-    return obs
+    return as_float32_observation(obs, obs_dim)

@@ -20,7 +20,7 @@ import numpy as np
 import optax
 
 from case_rl.agents.base import ActInfo, check_observation
-from case_rl.core.checks import all_finite
+from case_rl.core.checks import SATURATED, all_finite
 from case_rl.core.lagrangian import (
     LagrangeState, PIDGains, PIDState, lagrange_init, lagrange_step, pid_init, pid_step)
 from case_rl.core.q_critics import init_q, q_regression_loss, q_values
@@ -28,10 +28,6 @@ from case_rl.errors import InputError, TrainingDivergedError
 from case_rl.models.networks import apply_mlp, polyak_update
 
 CHUNK = 50  # updates per jitted call
-# a pre-tanh actor output this large is tanh-saturated with a float32 gradient of exactly
-# 0 around it: the actor can no longer learn, and its log-probabilities poison the critic
-# targets an update later. Counted as the actor's divergence, so the actor is named.
-SATURATED = 1e6
 
 
 class OffPolicyParams(eqx.Module):

@@ -42,6 +42,11 @@ def _mean_logstd(policy, obs, cfg: ActorConfig, stats):
     return mu, log_std
 
 
+def policy_pre_tanh_mean(policy, obs, cfg: ActorConfig, stats):
+    """mu before the tanh squash: the divergence checks read its size (core/checks.py)."""
+    return _mean_logstd(policy, obs, cfg, stats)[0]
+
+
 def policy_mean_action(policy, obs, cfg: ActorConfig, stats):
     """Deterministic action tanh(mu): used in the filter's rollouts and at evaluation.
     ``stats`` (ModelStats) standardise the input when ``cfg.normalize_inputs``."""

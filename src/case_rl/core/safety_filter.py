@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import optax
 
 from case_rl.config import FilterConfig
+from case_rl.core.checks import fail_closed
 
 
 class FilterFns(NamedTuple):
@@ -42,6 +43,7 @@ class FilterResult(NamedTuple):
     worst_value: jnp.ndarray  # max over t' of the aggregated safety value (trigger rollout)
     base_objective: jnp.ndarray  # eq. (5) of the policy's own rollout
     plan_objective: jnp.ndarray  # eq. (5) of the applied plan (= base when not triggered)
+    certified: jnp.ndarray  # bool: the values behind this decision are finite (fail_closed)
 
 
 def count_termination(values, term_probs, terminal_value: float):
@@ -114,8 +116,14 @@ def aggregate_members(values, pessimism: str):
 
 def in_recovery_set(values, eps_safe: float, pessimism: str = "max"):
     """Eq. (4): s_t is in S_recovery when the aggregated value reaches eps_safe anywhere
-    along the look-ahead. ``values`` is [B, H + 1]."""
-    return aggregate_members(values, pessimism).max() >= eps_safe
+    along the look-ahead. ``values`` is [B, H + 1]. Written as "not below eps_safe" so
+    that a NaN safety value counts as triggered: the filter fails closed, never open."""
+    return reaches_threshold(aggregate_members(values, pessimism).max(), eps_safe)
+
+
+def reaches_threshold(worst, eps_safe: float):
+    """``worst >= eps_safe`` where a NaN ``worst`` counts as reaching it (fail closed)."""
+    return ~(worst < eps_safe)
 
 
 def safety_filter_objective(plan, horizon: int, state, models, critics, fns: FilterFns,
@@ -208,7 +216,7 @@ def safety_filter(policy_action, state, models, critics, fns: FilterFns, cfg: Fi
     values, actions = rollout_safety_values(policy_action[None], horizon, state, models,
                                             critics, fns, cfg.terminal_value)
     aggregated = aggregate_members(values, cfg.pessimism)
-    triggered = aggregated.max() >= eps_safe
+    triggered = reaches_threshold(aggregated.max(), eps_safe)
     base_objective = aggregated.sum()
     n_planned = cfg.plan_steps if cfg.base_policy_tail else horizon
     # warm start: the base policy's actions along the members' rollouts
@@ -222,4 +230,9 @@ def safety_filter(policy_action, state, models, critics, fns: FilterFns, cfg: Fi
         return policy_action, base_objective
 
     action, plan_objective = jax.lax.cond(triggered, plan_branch, pass_branch, None)
-    return FilterResult(action, triggered, aggregated.max(), base_objective, plan_objective)
+    # fail closed: a non-finite safety value or plan certifies nothing, so no action is
+    # returned (NaN); the host side raises SafetyFilterError before an env or robot sees it
+    certified = (jnp.isfinite(aggregated.max()) & jnp.isfinite(plan_objective)
+                 & jnp.all(jnp.isfinite(action)))
+    return FilterResult(fail_closed(action, certified), triggered, aggregated.max(),
+                        base_objective, plan_objective, certified)

@@ -33,6 +33,7 @@ def run_status(run_dir: Path, total_steps: int) -> str:
 def plan(algos, tasks, seeds, steps: int | None, out: Path, overrides=()):
     """[(run_dir, config, status)] for the grid; errors before anything starts."""
     from case_rl.algos import default_config, resolve
+    from case_rl.config import ConfigError
     from case_rl.envs import get_spec
 
     resolved = {a: resolve(a) for a in algos}  # unknown names: error before anything runs
@@ -49,7 +50,29 @@ def plan(algos, tasks, seeds, steps: int | None, out: Path, overrides=()):
                 cfg = default_config(base).with_overrides(sets)
                 run_dir = out / algo / task / f"s{seed}"
                 jobs.append((run_dir, cfg, run_status(run_dir, cfg.train.total_steps)))
+    stale = [f"{d}: {changed_keys(d, c)}" for d, c, s in jobs
+             if s != "new" and changed_keys(d, c)]
+    if stale:
+        raise ConfigError(
+            "the sweep asks for settings that runs already in its directory did not run "
+            "with (key: in the run -> asked for); nothing was started: " + "; ".join(stale)
+            + ". Give the sweep a new --out for the new settings, or drop the --set that "
+            "differs")
     return jobs
+
+
+def changed_keys(run_dir: Path, cfg) -> str:
+    """The keys where ``run_dir``'s own config.json differs from ``cfg`` ("" if none; the
+    step budget may grow)."""
+    import json
+
+    path = run_dir / "config.json"
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        return f"its config.json cannot be read ({e})"
+    diff = cfg.differences(saved)
+    return ", ".join(f"{k}: {old!r} -> {new!r}" for k, (old, new) in diff.items())
 
 
 def train_one(run_dir: str, cfg_dict: dict, resume: bool) -> str:

@@ -104,15 +104,13 @@ def maybe_resume(trainer) -> bool:
     if ckpt is None:
         return False
     state = validate(ckpt)
-    current = trainer.cfg.to_dict()
     saved = dict(state["config"])
-    saved_algo = saved.pop("algo", "case")  # checkpoints from before algorithms were named
-    if saved_algo != current["algo"]:
+    saved_algo = saved.get("algo", "case")  # checkpoints from before algorithms were named
+    if saved_algo != trainer.cfg.ALGO:
         raise CheckpointError(f"{ckpt}: written by algorithm {saved_algo!r}, not "
-                              f"{current['algo']!r}; resume with the run's own config")
+                              f"{trainer.cfg.ALGO!r}; resume with the run's own config")
     # total_steps may grow on resume (to extend a run); everything else must match
-    diff = [f"{s}.{k}" for s, sec in saved.items() for k, v in sec.items()
-            if current.get(s, {}).get(k) != v and f"{s}.{k}" != "train.total_steps"]
+    diff = list(trainer.cfg.differences(saved))
     if diff:
         raise CheckpointError(f"{ckpt}: saved with a different config (keys {diff}); resume "
                               "with the run's own config or use a new --out directory")

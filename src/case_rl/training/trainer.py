@@ -20,7 +20,7 @@ from case_rl.config import Config, ConfigError
 from case_rl.data.replay import FIELDS, ReplayBuffer
 from case_rl.envs import get_spec, make, wrap
 from case_rl.envs.registry import user_task
-from case_rl.errors import EnvError, RunFilesError, TrainingDivergedError
+from case_rl.errors import EnvError, RunFilesError, SafetyFilterError, TrainingDivergedError
 from case_rl.training.logger import RunLogger
 from case_rl.training.rundir import (
     RunDirectoryError, RunLock, check_run_path, clear_run, existing_run_files)
@@ -202,15 +202,27 @@ class Trainer:
         except TrainingDivergedError as e:
             # nothing of the diverged update is written: the last checkpoint stays as it was
             logger.close()
-            last = checkpoint.find(self.out_dir)
-            where = f"last good checkpoint: {last}" if last else "no checkpoint was written yet"
             raise TrainingDivergedError(
                 f"training diverged in the update after episode {self.episode}: {e}; "
-                f"{where} (resume it with other settings, or start again)") from None
+                f"{self._where_now()}") from None
+        except SafetyFilterError as e:
+            logger.close()  # the episode stopped before the uncertified action was applied
+            raise SafetyFilterError(f"in exploration episode {self.episode + 1}: {e}; "
+                                    f"{self._where_now()}", e.policy_action,
+                                    e.worst_value) from None
         checkpoint.save(self)
         checkpoint.save_final_params(self.agent, self.out_dir / "final_params.eqx")
         logger.close()
         return self.out_dir
+
+    def _where_now(self) -> str:
+        from case_rl.training import checkpoint
+
+        last = checkpoint.find(self.out_dir)
+        where = f"last good checkpoint: {last}" if last else "no checkpoint was written yet"
+        # --resume keeps the run's own config, so other settings mean a new run
+        return (f"{where}; to try other settings start a new run (a new --out, or "
+                "--overwrite); 'case-rl train --resume' continues with the same config")
 
     def train_episode(self) -> dict:
         t0 = time.perf_counter()

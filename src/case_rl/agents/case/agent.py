@@ -20,13 +20,14 @@ from case_rl.agents.case.actor import actor_loss, lagrange_update
 from case_rl.agents.case.critics import (
     critic_inputs, critic_loss, critic_targets, ensemble_values, init_critic_ensemble)
 from case_rl.agents.case.imagination import imagine_ensemble, random_action_branches
-from case_rl.core.policy import init_policy, policy_mean_action, policy_sample
+from case_rl.core.policy import (
+    init_policy, policy_mean_action, policy_pre_tanh_mean, policy_sample)
 from case_rl.core.safety_filter import FilterFns, FilterResult, safety_filter
 from case_rl.agents.base import check_observation
 from case_rl.agents.case.config import CASEConfig
-from case_rl.core.checks import all_finite
+from case_rl.core.checks import SATURATED, all_finite
 from case_rl.config import ConfigError
-from case_rl.errors import TrainingDivergedError
+from case_rl.errors import SafetyFilterError, TrainingDivergedError, filter_failure_message
 from case_rl.models.dynamics import (
     fit_stats, identity_stats, init_model, make_model_optimizer, model_nll, model_train,
     predict_member, predict_next_mean)
@@ -80,7 +81,8 @@ def act_step(params: CASEParams, obs, key, cfg: CASEConfig, eps_safe: float, exp
         a_t = policy_mean_action(params.policy, obs, cfg.actor, params.stats)
     if not (cfg.filter.enabled and use_filter):
         zero = jnp.zeros(())
-        return FilterResult(a_t, jnp.zeros((), bool), zero, zero, zero), a_t
+        return FilterResult(a_t, jnp.zeros((), bool), zero, zero, zero,
+                            jnp.all(jnp.isfinite(a_t))), a_t
     result = safety_filter(a_t, obs, params.model, params.safety, filter_fns(params, cfg),
                            cfg.filter, eps_safe)
     return result, a_t
@@ -162,8 +164,9 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
         p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[1], cfg, cost_limit,
                                            cost_fn)
         # divergence checks, one reduction each, inside the same call (no host round trip)
-        finite["actor"] = all_finite((p.policy, a_info, policy_mean_action(
-            p.policy, safe_s, cfg.actor, p.stats)))
+        # a saturated tanh (|mu| >= SATURATED) has no gradient left: diverged too
+        finite["actor"] = all_finite((p.policy, a_info)) & jnp.all(jnp.abs(
+            policy_pre_tanh_mean(p.policy, safe_s, cfg.actor, p.stats)) < SATURATED)
         finite["lambda"] = all_finite(p.lagrange)
         return (eqx.filter(p, eqx.is_array), critic_opt, policy_opt), (
             {**c_info, **a_info}, finite)
@@ -208,9 +211,10 @@ def check_finite(info: dict, lagrange: float, n_pairs: int, cfg: CASEConfig) -> 
            if int(info[f"nonfinite_{p}"]) < n_pairs]
     if bad:
         pair, _, part = min(bad)
+        what = "non-finite loss or parameters" + (
+            " or a saturated policy (|pre-tanh mean| >= 1e6)" if part == "actor" else "")
         raise TrainingDivergedError(
-            f"{part}: non-finite loss or parameters in update pair {pair + 1} of {n_pairs}; "
-            f"lower {hints[part]}")
+            f"{part}: {what} in update pair {pair + 1} of {n_pairs}; lower {hints[part]}")
     if lagrange > cfg.actor.max_lagrange:
         raise TrainingDivergedError(
             f"lambda: Lagrange multiplier {lagrange:.4g} exceeds actor.max_lagrange "
@@ -287,6 +291,9 @@ class CASEAgent:
         arrays = self._act_arrays()
         result, a_t, self.key = self._act(arrays, obs, self.key, explore, use_filter)
         result, a_t = jax.device_get((result, a_t))
+        if not bool(result.certified):
+            raise SafetyFilterError(filter_failure_message(obs, float(result.worst_value)),
+                                    np.asarray(a_t), float(result.worst_value))
         return (np.asarray(result.action, np.float64), np.asarray(a_t, np.float64), result)
 
     def _act_arrays(self):

@@ -22,7 +22,9 @@ import numpy as np
 from case_rl.agents.base import ActInfo, check_observation
 from case_rl.agents.model_based import ModelBasedSAC, member_rollouts
 from case_rl.agents.sac_lag import losses as sac_losses
+from case_rl.core.checks import fail_closed
 from case_rl.core.planners import CEMParams, cem_plan
+from case_rl.errors import SafetyFilterError, filter_failure_message
 from case_rl.core.q_critics import q_values
 
 
@@ -72,12 +74,14 @@ def recovery_decide(sac, model, obs, mean, key, cfg, explore: bool, active: bool
             (-1, acts.shape[-1]))
         return q_risk_of(sac.qc, flat_s, flat_a).reshape(states.shape[:-1]).sum(-1).mean(0)
 
-    triggered = risk > r.eps_risk
+    triggered = ~(risk <= r.eps_risk)  # a NaN risk triggers: fail closed, never open
     # lax.cond: the planner runs only on the steps that trigger
     a, next_mean = jax.lax.cond(
         triggered, lambda: cem_plan(k_cem, mean, sequence_risk, params)[:2],
         lambda: (a_pi, mean))
-    return a, a_pi, triggered, risk, next_mean
+    # a non-finite risk certifies nothing: no action (NaN), the host raises
+    return fail_closed(a, jnp.isfinite(risk) & jnp.all(jnp.isfinite(a))), a_pi, triggered, \
+        risk, next_mean
 
 
 class RecoveryRLAgent(ModelBasedSAC):
@@ -100,6 +104,9 @@ class RecoveryRLAgent(ModelBasedSAC):
             self.sac.params, self.model, obs, self.mean, self.next_key(), self.cfg, explore,
             use_filter, self.cfg.train.start_learning_steps if explore else 0)
         a, a_pi, trig, risk = jax.device_get((a, a_pi, trig, risk))
+        if use_filter and not np.all(np.isfinite(a)):
+            raise SafetyFilterError(filter_failure_message(obs, float(risk)),
+                                    np.asarray(a_pi), float(risk))
         return (np.asarray(a, np.float64), np.asarray(a_pi, np.float64),
                 ActInfo(bool(trig), float(risk)))
 
