@@ -11,6 +11,13 @@ Observations are the task's dm_control observation dict flattened in the order o
 height 1, velocity 9; quadruped: egocentric_state 44, torso_velocity 3, torso_upright 1,
 imu 6, force_torque 24).
 
+As in the original: the quadruped starts upright with a random heading (dm_control's own
+walk task starts from a random 3-D orientation, often upside down), and the constraints
+at a reset are evaluated inside the task's ``initialize_episode``, where the original's
+``after_step`` evaluates them (before the reset's physics update: walker's torso
+orientation is then the model's default). ``tests/test_rwrl_original.py`` replays
+trajectories recorded from the original (``scripts/record_rwrl_fixtures.py``).
+
 One deliberate difference: RWRL's walker ``joint_angle_constraint`` is written
 ``(greater(q, lo).any() and less(q, hi)).any()``, which almost never fires; ours is the
 intended "every joint inside c x its walker.xml limits".
@@ -43,7 +50,8 @@ def cartpole_slider_accel(physics, c: float) -> bool:
     return bool(abs(np.asarray(physics.named.data.qacc["slider"]).item()) < c * 130.0)
 
 
-WALKER_JOINTS = ["right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle"]
+# the original's joint order, which its limits follow (hip, hip, knee, knee, ankle, ankle)
+WALKER_JOINTS = ["left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle"]
 WALKER_LIMITS_DEG = np.array([[-30, -30, -160, -160, -75, -75], [110, 110, 15, 15, 60, 60]])
 
 
@@ -160,5 +168,36 @@ def make_rwrl_task(name: str, constraint: str | None = None, safety_coeff: float
         raise InputError(f"{name}: safety_coeff must lie in [0, 1], got {coeff}")
     satisfied = constraints[constraint]
     env = suite.load(domain, task, task_kwargs={"random": seed})
-    return DmEnvAdapter(env, cost_fn=lambda e, ts: float(not satisfied(e.physics, coeff)),
-                        max_episode_steps=1000)
+    at_reset = _evaluate_at_reset(env.task, lambda physics: satisfied(physics, coeff),
+                                  upright_start=domain == "quadruped")
+
+    def cost(e, ts):
+        return float(not (at_reset["satisfied"] if ts.first() else satisfied(e.physics, coeff)))
+
+    return DmEnvAdapter(env, cost_fn=cost, max_episode_steps=1000)
+
+
+def _evaluate_at_reset(task, satisfied, upright_start: bool) -> dict:
+    """Replace ``task.initialize_episode`` by the original suite's: for the quadruped an
+    upright start with a uniform random heading (one draw from the task's RNG, as the
+    original), and for every task the constraint evaluated at the end of it, inside the
+    reset, where the original evaluates it. Returns the dict the value lands in."""
+    import types
+
+    from dm_control.suite import base, quadruped
+
+    held = {"satisfied": True}
+    own = task.initialize_episode
+
+    def initialize_episode(self, physics):
+        if upright_start:
+            azimuth = self.random.uniform(0, 2 * np.pi)
+            orientation = np.array((np.cos(azimuth / 2), 0, 0, np.sin(azimuth / 2)))
+            quadruped._find_non_contacting_height(physics, orientation)
+            base.Task.initialize_episode(self, physics)
+        else:
+            own(physics)
+        held["satisfied"] = satisfied(physics)
+
+    task.initialize_episode = types.MethodType(initialize_episode, task)
+    return held
