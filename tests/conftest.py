@@ -18,6 +18,7 @@ from case_rl.agents.case import CASEConfig  # noqa: E402
 from case_rl.training.trainer import Trainer  # noqa: E402
 
 TINY = ["model.ensemble_size=2", "model.hidden_units=16", "model.hidden_layers=2",
+        "model.updates_per_step=null",
         "model.updates_per_episode=5", "critic.hidden_units=16", "actor.hidden_units=16",
         "critic.batch_size=8", "actor.batch_size=8", "train.updates_per_episode=2",
         "filter.optimization_steps=3", "train.checkpoint_every=1"]

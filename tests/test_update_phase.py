@@ -127,3 +127,38 @@ def test_updates_per_step_runs_without_recompiling(tmp_path):
     trainer, lowered = _compiled_after_warm_up(tmp_path, ["train.updates_per_step=0.2"])
     assert lowered == [], f"compiled again after warm-up: {lowered}"
     assert trainer.buffer.added == trainer.env_steps
+
+
+def test_model_steps_follow_the_env_steps_collected():
+    from case_rl.models.training import MODEL_CHUNK, model_steps
+
+    assert MODEL_CHUNK == 50
+    case = CASEConfig().model
+    assert case.updates_per_step == 1.0  # CASE's default: one NLL step per env step
+    assert model_steps(case, 1000, 1000) == [50] * 20  # a 1 000-step episode: 1 000 steps
+    assert model_steps(case, 2000, 1000) == [50] * 20
+    # 30-step episodes: a chunk whenever the steps so far pass a multiple of 50
+    added, chunks = 0, []
+    for _ in range(10):
+        added += 30
+        chunks.append(len(model_steps(case, added, 30)))
+    assert chunks == [0, 1, 0, 1, 1, 0, 1, 0, 1, 1]  # at 60, 120, 150, 210, 270, 300
+    assert sum(chunks) * 50 == 300  # exact over the run: 1 x 300 env steps
+    per_episode = CASEConfig().with_overrides(["model.updates_per_step=null"]).model
+    assert model_steps(per_episode, 1000, 1000) == [100]  # the paper-era per-episode count
+    from case_rl.algos import default_config
+
+    assert default_config("safe-loop").model.updates_per_step is None  # baselines unchanged
+
+
+def test_case_update_takes_the_owed_model_steps(tmp_path):
+    """A real CASE update on quad2d: the model's optimiser counts one step per env step."""
+    cfg = CASEConfig().with_overrides([s for s in TINY if "model.updates_per" not in s]
+                                      + ["train.total_steps=100", "train.max_episode_steps=100"])
+    trainer = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
+    trainer.train()
+    counts = [int(x) for x in jax.tree_util.tree_leaves(trainer.agent.opt_states.model)
+              if hasattr(x, "dtype") and x.dtype == jnp.int32 and x.ndim == 0]
+    # one step per env step, in whole chunks of 50, over however many episodes it took
+    assert trainer.env_steps >= 100
+    assert counts == [trainer.env_steps // 50 * 50], (counts, trainer.env_steps)

@@ -37,6 +37,11 @@ class ModelConfig:
     learning_rate: float = 1e-3
     batch_size: int = 256  # not in paper
     updates_per_episode: int = 100  # not in paper
+    # not in paper: None = updates_per_episode NLL steps after every episode; a number r =
+    # r steps per env step collected, run in whole chunks (models/training.py). CASE
+    # defaults to 1.0: 100 a 1 000-step episode left the model unfitted on every paper task
+    # (docs/configuration.md, model.updates_per_step)
+    updates_per_step: float | None = None
     min_logvar: float = -10.0  # not in paper: soft lower bound of the learned log-variance
     max_logvar: float = 0.5  # not in paper: soft upper bound of the learned log-variance
     weight_decay: float = 1e-5  # not in paper
@@ -58,6 +63,9 @@ class ModelConfig:
     def validate(self) -> None:
         _positive(self, "ensemble_size", "hidden_layers", "hidden_units", "batch_size",
                   "updates_per_episode", "learning_rate")
+        if self.updates_per_step is not None and not self.updates_per_step > 0:
+            raise ConfigError("model.updates_per_step must be > 0, or null for "
+                              "model.updates_per_episode after every episode")
         if self.classifier_layers < 0:
             raise ConfigError("model.classifier_layers must be >= 0 (0 = cost and "
                               "termination heads on the dynamics network)")

@@ -14,33 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from case_rl.config import ModelConfig
-from case_rl.core.checks import all_finite
-from case_rl.errors import TrainingDivergedError
-from case_rl.models.dynamics import fit_stats, model_train, predict_member
+from case_rl.models.dynamics import predict_member
+from case_rl.models.training import train_model_phase
 
 
 class ModelState(eqx.Module):
     net: eqx.nn.MLP  # stacked ensemble
     stats: tuple  # ModelStats
-
-
-_model_train = eqx.filter_jit(model_train)
-
-
-def train_model_phase(model: ModelState, opt_state, buffer, cfg: ModelConfig):
-    """Refit the normaliser on D, then ``cfg.updates_per_episode`` bootstrap-weighted NLL
-    steps; (model, opt_state, last NLL), or TrainingDivergedError on a non-finite one."""
-    stats = fit_stats(buffer.view("obs"), buffer.view("act"), buffer.view("next_obs"),
-                      buffer.view("reward"))
-    batches, weights = buffer.model_batches(cfg.updates_per_episode, cfg.ensemble_size,
-                                            cfg.batch_size)
-    net, opt_state, losses = _model_train(model.net, opt_state, stats, batches, weights, cfg)
-    losses = np.asarray(losses)
-    if not (np.all(np.isfinite(losses)) and bool(all_finite(net))):
-        raise TrainingDivergedError(
-            "model: non-finite NLL or parameters after this episode's model update; lower "
-            f"model.learning_rate (now {cfg.learning_rate})")
-    return ModelState(net, stats), opt_state, float(losses[-1])
 
 
 def member_rollouts(model: ModelState, obs, actions, key, cfg: ModelConfig, state_cost=None):
@@ -164,8 +144,10 @@ class ModelBasedSAC:
         import time
 
         t0 = time.perf_counter()
-        self.model, self.model_opt, nll = train_model_phase(self.model, self.model_opt,
-                                                            buffer, self.cfg.model)
+        new = len(fresh["obs"]) if fresh is not None else buffer.size
+        net, stats, self.model_opt, nll, _ = train_model_phase(
+            self.model.net, self.model_opt, buffer, self.cfg.model, new)
+        self.model = ModelState(net, stats)
         out = {"model_nll": nll, "time_model": time.perf_counter() - t0}
         out.update(self.sac.update(buffer, fresh))
         out.pop("lagrange_multiplier", None)

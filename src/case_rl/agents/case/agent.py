@@ -29,8 +29,9 @@ from case_rl.core.checks import SATURATED, all_finite
 from case_rl.config import ConfigError
 from case_rl.errors import SafetyFilterError, TrainingDivergedError, filter_failure_message
 from case_rl.models.dynamics import (
-    fit_stats, identity_stats, init_model, make_model_optimizer, model_nll, model_train,
-    predict_member, predict_next_mean)
+    identity_stats, init_model, make_model_optimizer, model_nll, predict_member,
+    predict_next_mean)
+from case_rl.models.training import train_model_phase
 from case_rl.models.networks import apply_mlp, polyak_update
 from case_rl.data.replay import ReplayBuffer
 
@@ -249,7 +250,6 @@ class CASEAgent:
         self.key = keys[5]
         # configs are static (hashable frozen dataclasses): traced once, never again
         self._act_cache = self._act_static = self._act = self._act_for = None  # _act_arrays
-        self._model_train = eqx.filter_jit(model_train)
         self._model_nll = eqx.filter_jit(model_nll)
         self._critic_step = eqx.filter_jit(critic_step)
         self._actor_step = eqx.filter_jit(actor_step)
@@ -342,26 +342,14 @@ class CASEAgent:
         if fresh is not None:
             out["model_nll_heldout"] = self.heldout_nll(fresh)
         t0 = time.perf_counter()
-        stats = fit_stats(buffer.view("obs"), buffer.view("act"), buffer.view("next_obs"),
-                          buffer.view("reward"))
-        self.params = eqx.tree_at(lambda p: p.stats, self.params, stats)
-        batches, weights = buffer.model_batches(cfg.model.updates_per_episode,
-                                                cfg.model.ensemble_size, cfg.model.batch_size)
-        model, model_opt, losses = self._model_train(
-            self.params.model, self.opt_states.model, stats, batches, weights, cfg.model)
-        losses = np.asarray(losses)
-        if not (np.all(np.isfinite(losses)) and bool(self._all_finite(model))):
-            raise TrainingDivergedError(
-                "model: non-finite NLL or parameters after this episode's model update "
-                f"(last losses {losses[-3:]}); lower model.learning_rate "
-                f"(now {cfg.model.learning_rate})")
-        self.params = eqx.tree_at(lambda p: p.model, self.params, model)
+        new = len(fresh["obs"]) if fresh is not None else buffer.size
+        model, stats, model_opt, out["model_nll"], _ = train_model_phase(
+            self.params.model, self.opt_states.model, buffer, cfg.model, new)
+        self.params = eqx.tree_at(lambda p: (p.model, p.stats), self.params, (model, stats))
         self.opt_states = self.opt_states._replace(model=model_opt)
-        out["model_nll"] = float(losses[-1])
         out["time_model"] = time.perf_counter() - t0
 
         t0, info = time.perf_counter(), {}
-        new = len(fresh["obs"]) if fresh is not None else buffer.size
         for n_up in update_chunks(cfg.train, buffer.added, new):
             # one host->device copy for all updates of the chunk
             starts, start_costs = map(jnp.asarray, buffer.start_states(

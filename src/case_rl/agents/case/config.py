@@ -109,7 +109,9 @@ class CASEConfig(Config):
 
     ALGO: ClassVar[str] = "case"
 
-    model: ModelConfig = field(default_factory=ModelConfig)
+    # one NLL step per env step (not in paper; docs/configuration.md): the model is fitted
+    # as much on a 1 000-step episode as on ten 100-step ones
+    model: ModelConfig = field(default_factory=lambda: ModelConfig(updates_per_step=1.0))
     critic: CriticConfig = field(default_factory=CriticConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)

@@ -1,0 +1,52 @@
+"""The model's training phase after an episode, shared by CASE and the model-based
+baselines: refit the normaliser on D, then bootstrap-weighted NLL steps (appendix B)."""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import numpy as np
+
+from case_rl.config import ModelConfig
+from case_rl.core.checks import all_finite
+from case_rl.errors import TrainingDivergedError
+from case_rl.models.dynamics import fit_stats, model_train
+
+MODEL_CHUNK = 50  # model steps per jitted call when model.updates_per_step is set
+
+_model_train = eqx.filter_jit(model_train)
+_all_finite = eqx.filter_jit(all_finite)
+
+
+def model_steps(cfg: ModelConfig, added: int, new: int) -> list[int]:
+    """The model's NLL steps after an episode, as the lengths of the jitted calls that run
+    them: ``[updates_per_episode]``; or, with ``updates_per_step`` r, the whole chunks of
+    MODEL_CHUNK steps that r x (env steps so far) completed during the ``new`` steps of
+    this episode (one compiled shape for every episode length; exact over a run).
+    ``added``: transitions ever added to the buffer, this episode's included."""
+    if cfg.updates_per_step is None:
+        return [cfg.updates_per_episode]
+    due = (math.floor(cfg.updates_per_step * added / MODEL_CHUNK)
+           - math.floor(cfg.updates_per_step * (added - new) / MODEL_CHUNK))
+    return [MODEL_CHUNK] * due
+
+
+def train_model_phase(net, opt_state, buffer, cfg: ModelConfig, new: int):
+    """(net, stats, opt_state, last NLL (nan when no step was due), steps taken), or
+    TrainingDivergedError on a non-finite NLL or parameter. ``new``: the env steps of the
+    episode just added."""
+    stats = fit_stats(buffer.view("obs"), buffer.view("act"), buffer.view("next_obs"),
+                      buffer.view("reward"))
+    last, steps = float("nan"), 0
+    for n in model_steps(cfg, buffer.added, new):
+        batches, weights = buffer.model_batches(n, cfg.ensemble_size, cfg.batch_size)
+        net_new, opt_new, losses = _model_train(net, opt_state, stats, batches, weights, cfg)
+        losses = np.asarray(losses)
+        if not (np.all(np.isfinite(losses)) and bool(_all_finite(net_new))):
+            raise TrainingDivergedError(
+                "model: non-finite NLL or parameters after this episode's model update "
+                f"(last losses {losses[-3:]}); lower model.learning_rate "
+                f"(now {cfg.learning_rate})")
+        net, opt_state, last, steps = net_new, opt_new, float(losses[-1]), steps + n
+    return net, stats, opt_state, last, steps
