@@ -102,11 +102,23 @@ def test_ctrl_c_then_resume_matches_uninterrupted(tmp_path, after_rows, extra_de
     _resume_and_compare(full, stopped, steps)
 
 
-def test_truncated_checkpoint_is_rejected(tmp_path):
+def test_damaged_checkpoint_falls_back_to_the_previous_one(tmp_path, capsys):
     cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=60"])
     Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train()
+    assert (tmp_path / "checkpoint.old" / "manifest.json").exists()  # kept after the swap
+    old_state = json.loads((tmp_path / "checkpoint.old" / "state.json").read_text())
     agent_file = tmp_path / "checkpoint" / "agent.eqx"
     agent_file.write_bytes(agent_file.read_bytes()[: agent_file.stat().st_size // 2])
+    longer = cfg.with_overrides([f"train.total_steps={old_state['env_steps'] + 1}"])
+    trainer = Trainer(longer, tmp_path, show_progress=False, tensorboard=False)
+    from case_rl.training.checkpoint import maybe_resume
+
+    assert maybe_resume(trainer)
+    assert "checkpoint/agent.eqx: content does not match its checksum" in capsys.readouterr().err
+    assert trainer.env_steps == old_state["env_steps"]  # the previous checkpoint's state
+    # both damaged: a clear error, nothing guessed
+    old_file = tmp_path / "checkpoint.old" / "buffer.npz"
+    old_file.write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="agent.eqx.*truncated or damaged"):
         Trainer(cfg, tmp_path, show_progress=False, tensorboard=False).train(resume=True)
 

@@ -254,12 +254,21 @@ def plot_episode(eval_dir: str | Path, episode: int, out: str | Path) -> list[Pa
     act_dims = sorted(int(k.rsplit("_", 1)[1]) for k in rows[0] if k.startswith("policy_action_"))
     fig, axes = plt.subplots(2 + len(act_dims), 1, figsize=(8, 2.2 * (2 + len(act_dims))),
                              sharex=True)
-    axes[0].plot(t, col("worst_safety_value"), label="worst predicted V_safe (trigger look-ahead)")
-    meta = eval_dir / "eval.json"
-    if meta.exists():
-        axes[0].axhline(json.loads(meta.read_text())["eps_safe"], color="k", ls="--",
-                        label="eps_safe")
-    axes[0].legend(fontsize=7)
+    meta = json.loads((eval_dir / "eval.json").read_text()) \
+        if (eval_dir / "eval.json").exists() else {}
+    worst = col("worst_safety_value")
+    if np.any(np.isfinite(worst)):
+        axes[0].plot(t, worst, label="worst predicted safety value (trigger look-ahead)")
+    else:  # a method without a safety estimate (sac-lag, LOOP, ...)
+        axes[0].text(0.5, 0.5, f"{meta.get('algo', 'this method')} has no safety value",
+                     ha="center", va="center", transform=axes[0].transAxes)
+    if meta.get("eps_safe") is not None:
+        axes[0].axhline(meta["eps_safe"], color="k", ls="--", label="eps_safe")
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=7)
+    run = meta.get("run_dir", eval_dir.parent)
+    fig.suptitle(f"{run}: evaluation episode {episode}", fontsize=9)
+    axes[1].set_ylim(bottom=0)
     axes[1].step(t, col("cost"), where="post", label="true cost I(s)", color="tab:red")
     axes[1].step(t, col("triggered") * 0.5, where="post", label="filter triggered (0.5)",
                  color="tab:green")

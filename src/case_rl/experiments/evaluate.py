@@ -19,6 +19,7 @@ from case_rl.errors import InputError, RunFilesError
 from case_rl.algos import build_agent, config_from_dict
 from case_rl.config import ConfigError
 from case_rl.envs import get_spec, make
+from case_rl.training.trainer import run_episode
 
 
 def read_config(path: Path):
@@ -88,22 +89,18 @@ def evaluate(run_dir: str | Path, episodes: int = 5, use_filter: bool = True,
     cols = TELEMETRY_COLUMNS + [f"policy_action_{j}" for j in range(act_dim)] + \
         [f"applied_action_{j}" for j in range(act_dim)]
     rows, tele = [], []
+    cap = cfg.train.max_episode_steps or get_spec(cfg.train.task).episode_steps
     for k in range(episodes):
-        agent.begin_episode()
-        obs, info = env.reset(seed=seed + k)
-        ret = cost = trig = 0.0
-        steps, done = 0, False
-        while not done:
-            applied, policy_action, res = agent.act(obs, explore=explore, use_filter=use_filter)
-            obs, reward, terminated, truncated, info = env.step(applied)
-            done = terminated or truncated
-            tele.append([k, steps, info["cost"], reward, int(bool(res.triggered)),
+        def telemetry(step, obs, policy_action, applied, res, reward, info, k=k):
+            tele.append([k, step, info["cost"], reward, int(bool(res.triggered)),
                          float(res.worst_value), *policy_action, *applied])
-            ret, cost, trig, steps = ret + reward, cost + info["cost"], \
-                trig + bool(res.triggered), steps + 1
-        rows.append({"episode": k, "episode_return": ret, "episode_cost": cost,
-                     "episode_length": steps, "violation_rate": cost / steps,
-                     "filter_rate": trig / steps})
+
+        # the trainer's episode loop, its step cap included
+        _, st = run_episode(env, agent, seed + k, explore=explore, use_filter=use_filter,
+                            max_steps=cap, on_step=telemetry)
+        rows.append({"episode": k, "episode_return": st.episode_return,
+                     "episode_cost": st.episode_cost, "episode_length": st.episode_length,
+                     "violation_rate": st.violation_rate, "filter_rate": st.filter_rate})
     (out / "eval.json").write_text(json.dumps({
         "run_dir": str(run_dir), "task": cfg.train.task, "episodes": episodes,
         "use_filter": use_filter, "explore": explore, "seed": seed,

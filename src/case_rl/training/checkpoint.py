@@ -4,7 +4,8 @@ A checkpoint is a directory ``checkpoint/`` with ``agent.eqx`` (all parameters a
 optimiser states), ``buffer.npz`` (the replay buffer with its bootstrap weights),
 ``state.json`` (episode, env steps, wall time, PRNG states), ``metrics.csv`` (the rows
 written so far) and ``manifest.json`` (SHA-256 of each file). It is written to ``checkpoint.tmp/`` and swapped in with
-renames, so a killed write leaves the previous good checkpoint loadable.
+renames, so a killed write leaves the previous good checkpoint loadable; the one before
+is kept as ``checkpoint.old`` and resume falls back to it when ``checkpoint/`` is damaged.
 """
 
 from __future__ import annotations
@@ -65,8 +66,9 @@ def save(trainer) -> Path:
             shutil.rmtree(old)
         os.replace(final, old)
     os.replace(tmp, final)
-    if old.exists():
-        shutil.rmtree(old)
+    # the previous checkpoint stays as checkpoint.old, the fallback when this one turns out
+    # damaged later (disk errors); a checkpoint that does not read back is an error now
+    validate(final)
     return final
 
 
@@ -99,11 +101,34 @@ def find(out_dir: Path) -> Path | None:
     return None
 
 
+def newest_valid(out_dir: Path, warn=None) -> tuple[Path, dict] | None:
+    """(checkpoint, its state) of the newest checkpoint that validates: ``checkpoint/``,
+    else ``checkpoint.old`` (``warn`` is told why); None when there is none; the first
+    error when neither validates."""
+    found = [out_dir / n for n in ("checkpoint", "checkpoint.old")
+             if (out_dir / n / "manifest.json").exists()]
+    errors = []
+    for ckpt in found:
+        try:
+            state = validate(ckpt)
+        except (CheckpointError, OSError, ValueError) as e:
+            errors.append(e)
+            continue
+        if errors and warn is not None:
+            warn(f"case-rl: {errors[0]}; resuming from the previous checkpoint {ckpt}")
+        return ckpt, state
+    if errors:
+        raise errors[0]
+    return None
+
+
 def maybe_resume(trainer) -> bool:
-    ckpt = find(trainer.out_dir)
-    if ckpt is None:
+    import sys
+
+    found = newest_valid(trainer.out_dir, warn=lambda m: print(m, file=sys.stderr))
+    if found is None:
         return False
-    state = validate(ckpt)
+    ckpt, state = found
     saved = dict(state["config"])
     saved_algo = saved.get("algo", "case")  # checkpoints from before algorithms were named
     if saved_algo != trainer.cfg.ALGO:

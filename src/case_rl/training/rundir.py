@@ -59,7 +59,12 @@ class RunLock:
 
 
 def existing_run_files(out_dir: Path) -> list[str]:
-    return [name for name in RUN_FILES if (Path(out_dir) / name).exists()]
+    """The run's files present in ``out_dir``, with the evaluations of it (``eval*/``
+    directories holding an ``eval.json``, written by ``case-rl eval``)."""
+    out_dir = Path(out_dir)
+    evals = sorted(p.name for p in out_dir.glob("eval*") if (p / "eval.json").exists()) \
+        if out_dir.is_dir() else []
+    return [name for name in RUN_FILES if (out_dir / name).exists()] + evals
 
 
 def clear_run(out_dir: Path) -> None:

@@ -63,9 +63,11 @@ class EpisodeStats:
 
 
 def run_episode(env, agent, seed: int | None, explore: bool = True,
-                use_filter: bool = True, max_steps: int | None = None):
+                use_filter: bool = True, max_steps: int | None = None, on_step=None):
     """One episode, truncated after ``max_steps`` steps (an env that never ends cannot
-    hang a run); returns (transitions for D, EpisodeStats)."""
+    hang a run); returns (transitions for D, EpisodeStats). ``on_step(step, obs,
+    proposed, applied, info_of_act, reward, env_info)`` is called after every step (the
+    evaluation's telemetry, the diagnostic scripts)."""
     agent.begin_episode()
     obs, info = env.reset(seed=seed)
     obs_cost = info["cost"]
@@ -83,6 +85,8 @@ def run_episode(env, agent, seed: int | None, explore: bool = True,
         for k, v in zip(FIELDS, (obs, action, reward, info["cost"], obs_cost,
                                  float(terminated), next_obs, proposed)):
             ep[k].append(v)
+        if on_step is not None:
+            on_step(steps, obs, proposed, action, result, reward, info)
         ret, cost, steps = ret + reward, cost + info["cost"], steps + 1
         truncated = truncated or (max_steps is not None and steps >= max_steps)
         obs, obs_cost, done = next_obs, info["cost"], terminated or truncated
