@@ -72,3 +72,48 @@ def test_divergence_message_says_how_to_retry(tmp_path):
     msg = str(err.value)
     assert "critics:" in msg and "resume it with other settings" not in msg
     assert "start a new run" in msg and "--resume' continues with the same config" in msg
+
+
+def test_command_line_names_the_option_the_user_typed(tmp_path, capsys):
+    from case_rl.cli import main
+
+    assert main(["train", "--steps", "0", "--out", str(tmp_path / "r")]) == 2
+    assert "--steps must be >= 1" in capsys.readouterr().err
+    assert main(["eval", str(tmp_path / "missing")]) == 2
+    assert "no such run directory" in capsys.readouterr().err
+    run = _train(tmp_path / "run")
+    assert main(["train", "--resume", str(run), "--overwrite"]) == 2
+    assert "--overwrite replaces a run and --resume continues it" in capsys.readouterr().err
+    assert main(["train", "--resume", str(run), "--steps", "10"]) == 2
+    assert "is below the" in capsys.readouterr().err
+
+
+def test_second_ctrl_c_stops_at_once(tmp_path):
+    """Inside a long compiled update the Python-level handler cannot run; the second
+    Ctrl-C must still end the process within seconds."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    sets = [x for s in TINY + ["train.updates_per_episode=200000", "train.total_steps=1000"]
+            for x in ("--set", s)]
+    proc = subprocess.Popen([sys.executable, "-m", "case_rl.cli", "train", "--quiet",
+                             "--out", str(tmp_path / "run"), *sets],
+                            stderr=subprocess.PIPE, text=True, env={**os.environ})
+    try:
+        t0 = time.time()
+        while not (tmp_path / "run" / "metrics.csv").exists() and time.time() - t0 < 120:
+            time.sleep(0.5)
+        time.sleep(8)  # inside the first episode's update (200 000 fused pairs)
+        proc.send_signal(signal.SIGINT)
+        time.sleep(1)
+        proc.send_signal(signal.SIGINT)
+        t1 = time.time()
+        proc.wait(timeout=60)
+        assert time.time() - t1 < 15, "the second Ctrl-C did not stop the run at once"
+        assert proc.returncode in (-signal.SIGINT, 130)
+    finally:
+        if proc.poll() is None:
+            proc.kill()

@@ -1,8 +1,11 @@
-"""``case-rl`` command line: train, tasks, bench."""
+"""case-rl: constrained model-based RL with a pessimistic safety filter (CASE) and its
+baselines. Commands: train, sweep, eval, plot, plot-episode, report, export, bench,
+algos, tasks; 'case-rl COMMAND --help' for each."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -48,9 +51,18 @@ def cmd_train(args) -> int:
         from case_rl.experiments.evaluate import read_config
 
         cfg = read_config(cfg_path)
+        if args.overwrite:
+            raise ConfigError("--overwrite replaces a run and --resume continues it: give one")
         if args.steps is not None:  # allow extending a finished run
+            _check_steps(args.steps)
+            done = _steps_done(out)
+            if done is not None and args.steps < done:
+                raise ConfigError(f"--steps {args.steps} is below the {done} env steps "
+                                  f"{out} has already run; give a larger --steps to extend it")
             cfg = cfg.with_overrides([f"train.total_steps={args.steps}"])
     else:
+        if args.steps is not None:
+            _check_steps(args.steps)
         cfg = _build_config(args)
         get_spec(cfg.train.task)  # unknown task: error before anything is written
         out = Path(args.out) if args.out else Path("runs") / (
@@ -62,9 +74,26 @@ def cmd_train(args) -> int:
             raise MissingDependencyError("--wandb needs Weights & Biases: pip install wandb "
                                          "(it is not a dependency of case-rl)") from None
     trainer = Trainer(cfg, out, show_progress=not args.quiet, wandb=args.wandb)
+    print(f"run directory: {out}", file=sys.stderr, flush=True)  # known from the start
     trainer.train(resume=bool(args.resume), overwrite=args.overwrite)
     print(f"run directory: {out}")
     return 0
+
+
+def _check_steps(steps: int) -> None:
+    if steps < 1:
+        raise ConfigError(f"--steps must be >= 1 (environment steps), got {steps}")
+
+
+def _steps_done(run_dir: Path) -> int | None:
+    """The env steps of a run's checkpoint, None without one."""
+    from case_rl.training.checkpoint import find
+
+    ckpt = find(run_dir)
+    try:
+        return int(json.loads((ckpt / "state.json").read_text())["env_steps"]) if ckpt else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # a damaged checkpoint: resume says so
 
 
 def cmd_algos(args) -> int:
@@ -184,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--algo", default="case",
                     help="algorithm or preset (see 'case-rl algos'); default case")
     tr.add_argument("--task", help="task name (see 'case-rl tasks'); default quad2d-stab")
-    tr.add_argument("--steps", type=int, help="environment steps (train.total_steps)")
+    tr.add_argument("--steps", type=int, help="environment steps (train.total_steps; "
+                    "default 6000, about 25 quad2d episodes)")
     tr.add_argument("--seed", type=int, help="random seed (train.seed)")
     tr.add_argument("--out", help="run directory (default runs/ALGO-TASK-sSEED-TIME)")
     tr.add_argument("--set", action="append", metavar="KEY=VALUE",
@@ -275,6 +305,17 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except CaseRLError as e:  # ours, on purpose: one line; anything else keeps its traceback
         print(f"case-rl: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        where = getattr(args, "resume", None) or getattr(args, "out", None)
+        hint = f"; continue with 'case-rl train --resume {where}'" \
+            if args.command == "train" and where else ""
+        print(f"case-rl: stopped by Ctrl-C{hint}", file=sys.stderr)
+        return 130
+    except OSError as e:  # the machine, not case-rl: disk full, read-only, permissions
+        what = f"{e.strerror or e} ({e.filename})" if e.filename else str(e)
+        print(f"case-rl: error: {what}; a run's last checkpoint is intact and resumes "
+              "once the cause is fixed", file=sys.stderr)
         return 2
 
 

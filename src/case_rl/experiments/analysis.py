@@ -223,14 +223,16 @@ def format_report(rows: list[dict]) -> str:
     head = ["task", "method", "seeds", "steps", "final return", "mean viol %", "max viol %",
             "total violations", "wall min/run"]
     body = [[r["task"], r["method"], str(r["seeds"]), str(r["env_steps"])] +
-            [f"{m:.1f} ± {h:.1f}" for m, h in (r["final_return"], r["mean_violation_pct"],
+            [(f"{m:.1f} ± {h:.1f}" if r["seeds"] > 1 else f"{m:.1f} (n=1)")
+             for m, h in (r["final_return"], r["mean_violation_pct"],
                                                 r["max_violation_pct"], r["total_violations"],
                                                 r["wall_minutes"])]
             for r in rows]
     widths = [max(len(x) for x in col) for col in zip(head, *body)]
     line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths))  # noqa: E731
     return "\n".join([line(head), line(["-" * w for w in widths])] + [line(b) for b in body]
-                     + [f"(mean ± 95 % t-interval over seeds; final return = mean of the last "
+                     + [f"(mean ± half-width of the 95 % t-interval over seeds, none for one "
+                        f"seed (n=1); final return = mean of the last "
                         f"{FINAL_EPISODES} episodes)"])
 
 

@@ -41,6 +41,9 @@ def load_agent(run_dir: str | Path, overrides: list[str] | None = None):
     from case_rl.training.checkpoint import CheckpointError, find, validate
 
     run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise RunFilesError(f"{run_dir}: no such run directory (give one written by "
+                            "'case-rl train')")
     cfg_path = run_dir / "config.json"
     if not cfg_path.exists():
         raise RunFilesError(f"{cfg_path}: missing; expected a run directory written by "
@@ -122,5 +125,6 @@ def summary(out: Path) -> str:
     ret = np.array([float(r["episode_return"]) for r in rows])
     viol = np.array([float(r["violation_rate"]) for r in rows])
     filt = np.array([float(r["filter_rate"]) for r in rows])
-    return (f"{len(rows)} episodes: return {ret.mean():.1f} ± {ret.std():.1f}, violation rate "
+    spread = f" (sd {ret.std(ddof=1):.1f} over episodes)" if len(ret) > 1 else ""
+    return (f"{len(rows)} episodes: mean return {ret.mean():.1f}{spread}, violation rate "
             f"{100 * viol.mean():.1f} %, filter rate {100 * filt.mean():.1f} % -> {out}")

@@ -109,10 +109,11 @@ class DeferredInterrupt:
         return self
 
     def _handler(self, signum, frame):
-        if self.requested:
-            self.forced = True
-            raise KeyboardInterrupt
         self.requested = True
+        # the second Ctrl-C takes the OS default: the process ends at once, even inside a
+        # long compiled update (a Python handler would wait for it to return); checkpoints
+        # are written atomically, so this loses only the episodes since the last one
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
         print("\ncase-rl: stopping after this episode's update (Ctrl-C again to stop now, "
               "losing the episodes since the last checkpoint)", file=sys.stderr, flush=True)
 
