@@ -117,3 +117,63 @@ def test_second_ctrl_c_stops_at_once(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_absurd_critics_are_named_not_lambda(tmp_path):
+    # 1e6 keeps the critics finite but their safety values leave [0, 10] at once
+    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=2000",
+                                              "critic.learning_rate=1e6"])
+    with pytest.raises(TrainingDivergedError, match=r"critics: .*safety values far outside"):
+        Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False).train()
+
+
+def test_divergence_from_extreme_rewards_blames_the_data(tmp_path):
+    import gymnasium as gym
+
+    from examples.point_env import PointEnv
+
+    class HugeReward(gym.Wrapper):
+        def step(self, action):
+            obs, r, term, trunc, info = self.env.step(action)
+            return obs, 1e38, term, trunc, info
+
+    env = gym.wrappers.TimeLimit(HugeReward(PointEnv()), max_episode_steps=30)
+    cfg = CASEConfig().with_overrides(TINY + ["train.task=huge-reward", "train.total_steps=300"])
+    with pytest.raises(TrainingDivergedError, match=r"the data are the cause: the replay "
+                       r"buffer's rewards reach \|x\| = 1e\+38"):
+        Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False,
+                env=env).train()
+
+
+def _tb_events(run):
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    events = []
+    for f in sorted((run / "tensorboard").iterdir()):
+        data, i = f.read_bytes(), 0
+        while i < len(data):
+            (n,) = struct.unpack("<Q", data[i:i + 8])
+            ev = event_pb2.Event()
+            ev.ParseFromString(data[i + 12:i + 12 + n])
+            events.append(ev)
+            i += 12 + n + 4
+    return events
+
+
+def test_resume_purges_the_tensorboard_points_after_the_checkpoint(tmp_path):
+    from case_rl.training.logger import RunLogger
+
+    cfg = CASEConfig()
+    log = RunLogger(tmp_path, ["episode", "env_steps", "x"], cfg, True)
+    for step in (100, 200, 300):  # 300: written after the checkpoint at 200, then killed
+        log.write({"episode": step // 100, "env_steps": step, "x": 1.0})
+    log.close()
+    log = RunLogger(tmp_path, ["episode", "env_steps", "x"], cfg, True, resume_rows=2,
+                    resume_step=200)
+    log.write({"episode": 3, "env_steps": 300, "x": 2.0})
+    log.close()
+    starts = [e.step for e in _tb_events(tmp_path)
+              if e.HasField("session_log") and e.session_log.status == e.session_log.START]
+    assert starts == [201]  # TensorBoard drops the first process's points from step 201

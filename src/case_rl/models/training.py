@@ -13,6 +13,7 @@ from case_rl.core.checks import all_finite
 from case_rl.errors import TrainingDivergedError
 from case_rl.models.dynamics import fit_stats, model_train
 
+EXTREME_DATA = 1e12  # rewards or observations beyond this overflow any network's update
 MODEL_CHUNK = 50  # model steps per jitted call when model.updates_per_step is set
 
 _model_train = eqx.filter_jit(model_train)
@@ -32,6 +33,18 @@ def model_steps(cfg: ModelConfig, added: int, new: int) -> list[int]:
     return [MODEL_CHUNK] * due
 
 
+def data_scale_hint(buffer) -> str:
+    """A sentence when D holds rewards or observations of extreme magnitude (the data,
+    not a learning rate, is then the cause of a divergence), else ""."""
+    big = {k: float(np.max(np.abs(buffer.view(k)))) if buffer.size else 0.0
+           for k in ("reward", "obs")}
+    bad = [f"{'rewards' if k == 'reward' else 'observations'} reach |x| = {v:.3g}"
+           for k, v in big.items() if v > EXTREME_DATA]
+    return ("; the data are the cause: the replay buffer's " + " and ".join(bad) +
+            ", which overflow the networks at any learning rate: rescale the env's outputs"
+            ) if bad else ""
+
+
 def train_model_phase(net, opt_state, buffer, cfg: ModelConfig, new: int):
     """(net, stats, opt_state, last NLL (nan when no step was due), steps taken), or
     TrainingDivergedError on a non-finite NLL or parameter. ``new``: the env steps of the
@@ -47,6 +60,6 @@ def train_model_phase(net, opt_state, buffer, cfg: ModelConfig, new: int):
             raise TrainingDivergedError(
                 "model: non-finite NLL or parameters after this episode's model update "
                 f"(last losses {losses[-3:]}); lower model.learning_rate "
-                f"(now {cfg.learning_rate})")
+                f"(now {cfg.learning_rate}){data_scale_hint(buffer)}")
         net, opt_state, last, steps = net_new, opt_new, float(losses[-1]), steps + n
     return net, stats, opt_state, last, steps

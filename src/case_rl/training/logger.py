@@ -24,7 +24,7 @@ def _upgrade(row: dict) -> dict:
 
 class RunLogger:
     def __init__(self, out_dir: Path, columns: list[str], cfg, tensorboard: bool,
-                 resume_rows: int = 0, wandb: bool = False):
+                 resume_rows: int = 0, wandb: bool = False, resume_step: int | None = None):
         self.out_dir, self.columns, self.cfg = Path(out_dir), columns, cfg
         (self.out_dir / "config.json").write_text(cfg.to_json())
         path = self.out_dir / "metrics.csv"
@@ -43,7 +43,10 @@ class RunLogger:
         self._tb = None
         if tensorboard:
             from tensorboardX import SummaryWriter
-            self._tb = SummaryWriter(str(self.out_dir / "tensorboard"))
+            # on resume, TensorBoard drops the points an earlier process wrote after the
+            # checkpoint (purge_step): they are written again, once
+            self._tb = SummaryWriter(str(self.out_dir / "tensorboard"), purge_step=(
+                None if resume_step is None else resume_step + 1))
         self._wandb = _start_wandb(self.out_dir, cfg) if wandb else None
 
     def write(self, row: dict) -> None:
@@ -93,7 +96,9 @@ class EpisodeProgress:
             TextColumn(f"[bold]{label}"), BarColumn(),
             TextColumn("{task.completed}/{task.total} steps"),
             TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn(),
-            disable=not enabled)
+            # rate over the whole run: episodes take longer than rich's 30 s window,
+            # which left the ETA blank
+            speed_estimate_period=1e9, disable=not enabled)
         self.task = self.bar.add_task("train", total=total, completed=done, info="")
 
     def __enter__(self):

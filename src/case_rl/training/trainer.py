@@ -185,7 +185,8 @@ class Trainer:
                     "or pass --overwrite to replace it")
             clear_run(self.out_dir)
         logger = RunLogger(self.out_dir, METRIC_COLUMNS, self.cfg, self.tensorboard,
-                           resume_rows=self.episode, wandb=self.wandb)
+                           resume_rows=self.episode, wandb=self.wandb,
+                           resume_step=self.env_steps if resume else None)
         progress = logger.progress(self.cfg.train.total_steps, self.env_steps,
                                    self.show_progress)
         guard = DeferredInterrupt()

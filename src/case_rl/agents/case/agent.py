@@ -31,7 +31,7 @@ from case_rl.errors import SafetyFilterError, TrainingDivergedError, filter_fail
 from case_rl.models.dynamics import (
     identity_stats, init_model, make_model_optimizer, model_nll, predict_member,
     predict_next_mean)
-from case_rl.models.training import train_model_phase
+from case_rl.models.training import data_scale_hint, train_model_phase
 from case_rl.models.networks import apply_mlp, polyak_update
 from case_rl.data.replay import ReplayBuffer
 
@@ -159,9 +159,13 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
         # finite parameters can still be absurd (1e30 weights): also check what the
         # updated networks output on this batch, so the part that broke is the one named
         members = jnp.broadcast_to(s, (cfg.model.ensemble_size,) + s.shape)
+        safety_values = ensemble_values(p.safety, members, p.stats, cfg.critic)
+        # a safety value is a discounted sum of costs in {0, 1}: far outside
+        # [0, 1 / (1 - safety_gamma)] the critics have diverged, finite or not
         finite = {"critics": all_finite((
             p.value, p.safety, c_info, ensemble_values(p.value, members, p.stats, cfg.critic),
-            ensemble_values(p.safety, members, p.stats, cfg.critic)))}
+            safety_values)) & jnp.all(jnp.abs(safety_values) < SAFETY_VALUE_BOUND / (
+                1.0 - cfg.critic.safety_gamma))}
         p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[1], cfg, cost_limit,
                                            cost_fn)
         # divergence checks, one reduction each, inside the same call (no host round trip)
@@ -185,6 +189,7 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
 
 
 DIVERGENCE_PARTS = ("critics", "actor", "lambda")  # their order within one pair
+SAFETY_VALUE_BOUND = 100.0  # x 1 / (1 - safety_gamma), the largest true safety value
 
 
 def known_state_cost(cfg: CASEConfig):
@@ -202,9 +207,11 @@ def known_state_cost(cfg: CASEConfig):
     return fn
 
 
-def check_finite(info: dict, lagrange: float, n_pairs: int, cfg: CASEConfig) -> None:
+def check_finite(info: dict, lagrange: float, n_pairs: int, cfg: CASEConfig,
+                 data_hint=lambda: "") -> None:
     """Raise :class:`TrainingDivergedError` naming the part (critics, actor, lambda) that
-    went non-finite first in the update pairs, or a lambda above ``actor.max_lagrange``."""
+    went non-finite first in the update pairs, or a lambda above ``actor.max_lagrange``.
+    ``data_hint()``: a sentence on the data's scale, asked for only on an error."""
     hints = {"critics": f"critic.learning_rate (now {cfg.critic.learning_rate})",
              "actor": f"actor.learning_rate (now {cfg.actor.learning_rate})",
              "lambda": f"actor.lagrange_lr (now {cfg.actor.lagrange_lr})"}
@@ -212,14 +219,18 @@ def check_finite(info: dict, lagrange: float, n_pairs: int, cfg: CASEConfig) -> 
            if int(info[f"nonfinite_{p}"]) < n_pairs]
     if bad:
         pair, _, part = min(bad)
-        what = "non-finite loss or parameters" + (
-            " or a saturated policy (|pre-tanh mean| >= 1e6)" if part == "actor" else "")
+        what = "non-finite loss or parameters" + {
+            "actor": " or a saturated policy (|pre-tanh mean| >= 1e6)",
+            "critics": " or safety values far outside [0, 1 / (1 - critic.safety_gamma)]"
+        }.get(part, "")
         raise TrainingDivergedError(
-            f"{part}: {what} in update pair {pair + 1} of {n_pairs}; lower {hints[part]}")
+            f"{part}: {what} in update pair {pair + 1} of {n_pairs}; lower {hints[part]}"
+            f"{data_hint()}")
     if lagrange > cfg.actor.max_lagrange:
         raise TrainingDivergedError(
             f"lambda: Lagrange multiplier {lagrange:.4g} exceeds actor.max_lagrange "
-            f"({cfg.actor.max_lagrange:g}); lower {hints['lambda']} or check actor.cost_limit")
+            f"({cfg.actor.max_lagrange:g}); lower {hints['lambda']} or check actor.cost_limit"
+            f"{data_hint()}")
 
 
 class CASEAgent:
@@ -362,7 +373,8 @@ class CASEAgent:
                 start_costs, safe_starts, keys.reshape((n_up, 2) + keys.shape[1:]), cfg,
                 self.cost_limit, self.cost_fn)
             info = jax.device_get(info)
-            check_finite(info, float(params.lagrange), n_up, cfg)
+            check_finite(info, float(params.lagrange), n_up, cfg,
+                         lambda: data_scale_hint(buffer))
             self.params = params  # only a finite update is kept
             self.opt_states = self.opt_states._replace(critics=critic_opt, policy=policy_opt)
         out.update({k: float(v) for k, v in info.items() if not k.startswith("nonfinite_")})
