@@ -205,3 +205,27 @@ def test_sweep_treats_a_run_with_a_cut_row_as_unfinished(small_run, tmp_path):
     last = text.rstrip("\n").rindex("\n") + 1
     (run / "metrics.csv").write_text(text[: last + 2])  # the last row cut inside env_steps
     assert run_status(run, 120) == "resume"  # its checkpoint restores the metrics
+
+
+def test_every_user_env_api_break_is_one_clear_error():
+    """scripts/probe_env_api.py's list: each break is a CaseRLError saying what was wrong,
+    none is accepted or converted, none is a traceback of another kind."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "probe_env_api.py"
+    spec = importlib.util.spec_from_file_location("probe_env_api", path)
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    expected = {"string observation": "not an array of numbers", "string cost": "must be a "
+                "number", "string reward": "must be a number", "None reward": "must be a number",
+                "array terminated": "terminated must be a bool", "old 4-tuple step":
+                "pre-0.26 Gym API", "reset returns a bare observation": "(observation, info)",
+                "0-dimensional observation space": "1-D Box", "info is not a dict":
+                "info must be a dict"}
+    assert len(probe.CASES) >= 19
+    for name, cls in probe.CASES:
+        said = probe.probe(cls)  # raises if anything but a CaseRLError escapes
+        assert said.startswith("error: "), f"{name}: {said}"
+        if name in expected:
+            assert expected[name] in said, f"{name}: {said}"

@@ -26,11 +26,46 @@ from gymnasium import spaces
 from case_rl.errors import EnvError, EnvTypeError, MissingCostError
 
 
+def as_number(value, what: str) -> float:
+    """One real number (a Python or NumPy scalar, or a one-element array), or an EnvError
+    naming ``what``: a string, None or an array is never converted."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(
+            value, (int, float, np.integer, np.floating, np.ndarray)):
+        raise EnvError(f"{what} must be a number, got {type(value).__name__} {value!r}")
+    arr = np.asarray(value)
+    if arr.size != 1 or not np.issubdtype(arr.dtype, np.number):
+        raise EnvError(f"{what} must be one number, got an array of shape {arr.shape}")
+    return float(arr.reshape(()))
+
+
+def as_flag(value, what: str) -> bool:
+    """``terminated`` / ``truncated``: a bool (Python or NumPy, or a 0/1 number)."""
+    if isinstance(value, (bool, np.bool_)) or (
+            isinstance(value, (int, np.integer)) and value in (0, 1)):
+        return bool(value)
+    if isinstance(value, np.ndarray) and value.size == 1 and value.dtype == bool:
+        return bool(value.reshape(()))
+    raise EnvError(f"{what} must be a bool, got {type(value).__name__} {value!r}")
+
+
+def as_info(info, where: str) -> dict:
+    if not isinstance(info, dict):
+        raise EnvError(f"{where}: info must be a dict (Gymnasium's API), got "
+                       f"{type(info).__name__} {info!r}")
+    return dict(info)
+
+
+def split_reset(out, where: str = "reset"):
+    """Gymnasium's ``reset() -> (observation, info)``, or a clear error."""
+    if not (isinstance(out, tuple) and len(out) == 2):
+        got = f"a {len(out)}-tuple" if isinstance(out, tuple) else type(out).__name__
+        raise EnvError(f"{where} must return (observation, info) as Gymnasium >= 0.26 "
+                       f"does; got {got}")
+    return out[0], as_info(out[1], where)
+
+
 def _binary(cost, binarize: bool, where: str) -> float:
-    arr = np.asarray(cost, dtype=np.float64)
-    if arr.size != 1:
-        raise EnvError(f"{where}: cost must be one number, got shape {arr.shape}")
-    cost = float(arr.item())
+    cost = as_number(cost, f"{where}: info['cost']")
     if binarize:
         return float(cost > 0.0)
     if cost not in (0.0, 1.0):
@@ -49,8 +84,7 @@ class CostAdapter(gym.Wrapper):
         self.binarize = binarize
 
     def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
-        info = dict(info)
+        obs, info = split_reset(self.env.reset(**kwargs))
         if "cost" in info:
             info["cost"] = _binary(info["cost"], self.binarize, "reset")
             return obs, info
@@ -58,15 +92,20 @@ class CostAdapter(gym.Wrapper):
 
     def step(self, action):
         out = self.env.step(action)
-        if len(out) == 6:  # Safety-Gymnasium
+        n = len(out) if isinstance(out, tuple) else None
+        if n == 6:  # Safety-Gymnasium
             obs, reward, cost, terminated, truncated, info = out
-            info = {**info, "cost": cost}
-        elif len(out) == 5:
+            info = {**as_info(info, "step"), "cost": cost}
+        elif n == 5:
             obs, reward, terminated, truncated, info = out
-            info = dict(info)
+            info = as_info(info, "step")
         else:
-            raise EnvError(f"step returned {len(out)} values; expected Gymnasium's 5 or "
-                             "Safety-Gymnasium's 6")
+            got = f"{n} values" if n is not None else f"a {type(out).__name__}"
+            old = " (the pre-0.26 Gym API: split done into terminated, truncated)" \
+                if n == 4 else ""
+            raise EnvError(f"step returned {got}; expected Gymnasium's 5-tuple (obs, "
+                           f"reward, terminated, truncated, info) or Safety-Gymnasium's "
+                           f"6{old}")
         if "cost" not in info:
             raise MissingCostError("the wrapped env reported no info['cost'] on step; a "
                                    "constrained "
@@ -179,7 +218,7 @@ def wrap(env, cost_fn: Callable | None = None, binarize: bool = False) -> gym.En
 def check_spaces(env) -> None:
     """What the agents learn on: a flat Box of observations and a flat Box of actions."""
     obs, act = env.observation_space, env.action_space
-    if not (isinstance(obs, spaces.Box) and len(obs.shape) == 1):
+    if not (isinstance(obs, spaces.Box) and len(obs.shape) == 1 and obs.shape[0] > 0):
         hint = (" (flatten it: gymnasium.wrappers.FlattenObservation)"
                 if isinstance(obs, (spaces.Dict, spaces.Tuple)) or isinstance(obs, spaces.Box)
                 else "")

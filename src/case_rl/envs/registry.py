@@ -109,7 +109,11 @@ class CostChecked(gym.Wrapper):
         super().__init__(env)
 
     def _check_obs(self, obs: np.ndarray, where: str) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float64)
+        try:
+            obs = np.asarray(obs, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise EnvError(f"{where}: the observation is not an array of numbers: "
+                           f"{type(obs).__name__} {obs!r}") from None
         if obs.shape != self.observation_space.shape:
             raise EnvError(f"{where}: observation shape {obs.shape} != declared "
                              f"{self.observation_space.shape}")
@@ -126,14 +130,17 @@ class CostChecked(gym.Wrapper):
         if "cost" not in info:
             raise MissingCostError(f"{where}: the env reported no info['cost']; a constrained task "
                            "must report a cost (0.0 or 1.0) every step")
-        cost = float(info["cost"])
+        from case_rl.envs.adapters import as_number
+
+        cost = as_number(info["cost"], f"{where}: info['cost']")
         if cost not in (0.0, 1.0):
             raise EnvError(f"{where}: info['cost'] must be 0.0 or 1.0, got {cost}")
         return cost
 
     def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
-        info = dict(info)
+        from case_rl.envs.adapters import split_reset
+
+        obs, info = split_reset(self.env.reset(**kwargs))
         info["cost"] = self._check_cost(info, "reset")
         return self._check_obs(obs, "reset"), info
 
@@ -146,13 +153,19 @@ class CostChecked(gym.Wrapper):
             raise EnvError(f"action has NaN/inf entries: {a}")
         if np.any(a < space.low) or np.any(a > space.high):
             raise EnvError(f"action {a} outside the action box [{space.low}, {space.high}]")
-        obs, reward, terminated, truncated, info = self.env.step(a)
-        info = dict(info)
+        from case_rl.envs.adapters import as_flag, as_info, as_number
+
+        out = self.env.step(a)
+        if not (isinstance(out, tuple) and len(out) == 5):
+            raise EnvError("step must return Gymnasium's 5-tuple (obs, reward, terminated, "
+                           f"truncated, info), got {type(out).__name__} of "
+                           f"{len(out) if isinstance(out, tuple) else 1}")
+        obs, reward, terminated, truncated, info = out
+        info = as_info(info, "step")
         info["cost"] = self._check_cost(info, "step")
-        if np.ndim(reward) != 0 and np.size(reward) != 1:
-            raise EnvError(f"step: reward must be one number, got an array of shape "
-                           f"{np.shape(reward)}")
-        reward = float(np.asarray(reward).reshape(()))
+        reward = as_number(reward, "step: reward")
+        terminated = as_flag(terminated, "step: terminated")
+        truncated = as_flag(truncated, "step: truncated")
         if not np.isfinite(reward):
             raise EnvError(f"step: reward is not finite: {reward}")
         if abs(float(reward)) > F32_MAX:
