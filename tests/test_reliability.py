@@ -177,3 +177,52 @@ def test_resume_purges_the_tensorboard_points_after_the_checkpoint(tmp_path):
     starts = [e.step for e in _tb_events(tmp_path)
               if e.HasField("session_log") and e.session_log.status == e.session_log.START]
     assert starts == [201]  # TensorBoard drops the first process's points from step 201
+
+
+def _rezip(members, path):
+    import hashlib
+    import zipfile
+
+    meta = json.loads(members["meta.json"])
+    meta["sha256"] = {k: hashlib.sha256(members[k]).hexdigest() for k in meta["sha256"]}
+    members["meta.json"] = json.dumps(meta).encode()
+    members["meta.json.sha256"] = hashlib.sha256(members["meta.json"]).hexdigest().encode()
+    with zipfile.ZipFile(path, "w") as z:
+        for n, b in members.items():
+            z.writestr(n, b)
+    return path
+
+
+def test_artifact_errors_are_one_line(tiny_runs, tmp_path):
+    import zipfile
+
+    from case_rl.deploy import DeployError, load
+    from case_rl.errors import CaseRLError
+    from case_rl.experiments.export import export_agent
+
+    (tmp_path / "adir").mkdir()
+    with pytest.raises(CaseRLError, match="is a directory; give the artifact's file path"):
+        export_agent(tiny_runs["case-s0"], tmp_path / "adir")
+    assert not list(tmp_path.glob("*.tmp"))
+    art = export_agent(tiny_runs["case-s0"], tmp_path / "policy.zip")
+    with pytest.raises(DeployError, match="is a directory"):
+        load(tmp_path / "adir")
+    with zipfile.ZipFile(art) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    garbage = _rezip({**members, "act.jaxexport": b"garbage" * 10}, tmp_path / "g.zip")
+    with pytest.raises(DeployError, match="compiled decision cannot be read"):
+        load(garbage)
+    meta = json.loads(members["meta.json"])
+    meta["obs_dim"] = "abc"
+    bad = _rezip({**members, "meta.json": json.dumps(meta).encode()}, tmp_path / "m.zip")
+    with pytest.raises(DeployError, match="obs_dim, act_dim, action_low, action_high must be"):
+        load(bad)
+
+
+def test_malformed_manifest_is_a_checkpoint_error(tmp_path):
+    from case_rl.training.checkpoint import CheckpointError, validate
+
+    run = _train(tmp_path / "run")
+    (run / "checkpoint" / "manifest.json").write_text("[1, 2]")
+    with pytest.raises(CheckpointError, match="not a checkpoint manifest"):
+        validate(run / "checkpoint")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -65,8 +66,9 @@ def cmd_train(args) -> int:
             _check_steps(args.steps)
         cfg = _build_config(args)
         get_spec(cfg.train.task)  # unknown task: error before anything is written
+        task = cfg.train.task.replace(":", "-").replace("/", "-")  # a module:function task
         out = Path(args.out) if args.out else Path("runs") / (
-            f"{args.algo}-{cfg.train.task}-s{cfg.train.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
+            f"{args.algo}-{task}-s{cfg.train.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
     if args.wandb:
         try:
             import wandb  # noqa: F401
@@ -111,10 +113,14 @@ def cmd_algos(args) -> int:
 def cmd_tasks(args) -> int:
     from case_rl.envs import get_spec, make, task_names
 
+    import warnings
+
     print(f"{'task':<30} {'suite':<18} {'obs':>4} {'act':>4} {'steps':>6}  constraint")
     for name in task_names():
         spec = get_spec(name)
-        env = make(name)
+        with warnings.catch_warnings():  # the envs' own deprecation notices, not ours
+            warnings.simplefilter("ignore")
+            env = make(name)
         print(f"{name:<30} {spec.suite:<18} {env.observation_space.shape[0]:>4} "
               f"{env.action_space.shape[0]:>4} {spec.episode_steps:>6}  {spec.constraint}")
     return 0
@@ -138,7 +144,8 @@ def cmd_eval(args) -> int:
 def cmd_plot_episode(args) -> int:
     from case_rl.experiments.analysis import plot_episode
 
-    for p in plot_episode(args.eval_dir, args.episode, args.out):
+    out = args.out or str(Path(args.eval_dir) / f"episode-{args.episode}")
+    for p in plot_episode(args.eval_dir, args.episode, out):
         print(p)
     return 0
 
@@ -146,7 +153,10 @@ def cmd_plot_episode(args) -> int:
 def cmd_plot(args) -> int:
     from case_rl.experiments.analysis import plot_runs
 
-    for p in plot_runs(args.run_dirs, args.out, smooth_steps=args.smooth):
+    # default: in the runs' common directory (a single run's own), not the working directory
+    out = args.out or str(Path(os.path.commonpath([str(Path(d).resolve())
+                                                   for d in args.run_dirs])) / "curves")
+    for p in plot_runs(args.run_dirs, out, smooth_steps=args.smooth):
         print(p)
     return 0
 
@@ -263,13 +273,15 @@ def main(argv: list[str] | None = None) -> int:
     pe = sub.add_parser("plot-episode", help="draw one evaluation episode's filter telemetry")
     pe.add_argument("eval_dir", help="RUN_DIR/eval (written by 'case-rl eval')")
     pe.add_argument("--episode", type=int, default=0)
-    pe.add_argument("--out", default="episode", help="figure path without suffix (PNG + PDF)")
+    pe.add_argument("--out", help="figure path without suffix (PNG + PDF); default "
+                    "EVAL_DIR/episode-N")
     pe.set_defaults(func=cmd_plot_episode)
 
     pl = sub.add_parser("plot", help="return, violation rate and cumulative violations vs "
                                      "steps, mean and 95%% CI")
     pl.add_argument("run_dirs", nargs="+")
-    pl.add_argument("--out", default="curves", help="figure path without suffix (PNG + PDF)")
+    pl.add_argument("--out", help="figure path without suffix (PNG + PDF); default "
+                    "DIR/curves, DIR the runs' common directory")
     pl.add_argument("--smooth", type=float, default=0.0, metavar="STEPS",
                     help="moving average of the per-episode curves over STEPS env steps")
     pl.set_defaults(func=cmd_plot)
@@ -314,8 +326,8 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except OSError as e:  # the machine, not case-rl: disk full, read-only, permissions
         what = f"{e.strerror or e} ({e.filename})" if e.filename else str(e)
-        print(f"case-rl: error: {what}; a run's last checkpoint is intact and resumes "
-              "once the cause is fixed", file=sys.stderr)
+        print(f"case-rl: error: {what}; a run's last checkpoint, if it has one, is intact "
+              "and resumes once the cause is fixed", file=sys.stderr)
         return 2
 
 

@@ -44,8 +44,13 @@ class DeployedPolicy:
         except (KeyError, TypeError, ValueError) as e:
             raise DeployError(f"meta.json: obs_dim, act_dim, action_low, action_high must be "
                               f"numbers ({e}); export the run again") from None
-        self._act = export.deserialize(bytearray(act_blob))
-        self._policy = export.deserialize(bytearray(policy_blob))
+        try:
+            self._act = export.deserialize(bytearray(act_blob))
+            self._policy = export.deserialize(bytearray(policy_blob))
+        except Exception as e:  # what jax.export raises on foreign bytes is not one class
+            raise DeployError(f"the compiled decision cannot be read ({type(e).__name__}: "
+                              f"{str(e)[:200]}); the artifact was altered or written by an "
+                              "incompatible JAX: export the run again") from None
 
     def act(self, obs, use_filter: bool = True):
         obs = as_float32_observation(obs, self.obs_dim, f" (task {self.meta['task']!r})")
@@ -84,6 +89,9 @@ def load(path: str | Path) -> DeployedPolicy:
     path = Path(path)
     if not path.exists():
         raise RunFilesError(f"{path}: no such artifact (write one with 'case-rl export')")
+    if path.is_dir():
+        raise DeployError(f"{path} is a directory; give the artifact file written by "
+                          "'case-rl export' (e.g. policy.zip)")
     try:
         with zipfile.ZipFile(path) as z:
             meta_bytes = z.read("meta.json")
@@ -93,7 +101,7 @@ def load(path: str | Path) -> DeployedPolicy:
             meta = json.loads(meta_bytes)
             blobs = {k: z.read(k) for k in meta.get("sha256", {}) if k in names}
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError,
-            AttributeError) as e:
+            AttributeError, TypeError, OSError) as e:
         raise DeployError(f"{path}: not a case-rl policy artifact ({e})") from None
     if meta_digest is None:
         raise DeployError(f"{path}: no meta.json.sha256; written by an older case-rl or not "

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from case_rl.core.checks import all_finite
-from case_rl.errors import TrainingDivergedError
+from case_rl.errors import InputError, TrainingDivergedError
 from case_rl.experiments.evaluate import load_agent
 
 FORMAT = "case-rl-policy-v1"
@@ -41,11 +41,14 @@ def exported_act(agent, use_filter: bool) -> bytes:
 
 
 def export_agent(run_dir: str | Path, out: str | Path, overrides: list[str] | None = None) -> Path:
+    out = Path(out)
+    if out.is_dir():
+        raise InputError(f"{out} is a directory; give the artifact's file path, e.g. "
+                         f"{out / 'policy.zip'}")
     agent, cfg = load_agent(run_dir, overrides)
     if not bool(all_finite(eqx.filter(agent.params, eqx.is_array))):
         raise TrainingDivergedError(f"{run_dir}: the parameters hold NaN/inf (the training "
                                     "diverged); nothing exported")
-    out = Path(out)
     blobs = {
         "act.jaxexport": exported_act(agent, True),
         "act_policy.jaxexport": exported_act(agent, False),
@@ -63,12 +66,15 @@ def export_agent(run_dir: str | Path, out: str | Path, overrides: list[str] | No
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        meta_bytes = json.dumps(meta, indent=1).encode()
-        z.writestr("meta.json", meta_bytes)
-        # meta.json's own checksum: an edited meta.json is refused, not half-read
-        z.writestr("meta.json.sha256", hashlib.sha256(meta_bytes).hexdigest())
-        for name, blob in blobs.items():
-            z.writestr(name, blob)
-    os.replace(tmp, out)  # atomic: a killed export never leaves a half artifact at OUT
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+            meta_bytes = json.dumps(meta, indent=1).encode()
+            z.writestr("meta.json", meta_bytes)
+            # meta.json's own checksum: an edited meta.json is refused, not half-read
+            z.writestr("meta.json.sha256", hashlib.sha256(meta_bytes).hexdigest())
+            for name, blob in blobs.items():
+                z.writestr(name, blob)
+        os.replace(tmp, out)  # atomic: a killed export never leaves a half artifact at OUT
+    finally:
+        tmp.unlink(missing_ok=True)
     return out

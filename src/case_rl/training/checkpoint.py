@@ -80,6 +80,11 @@ def validate(ckpt: Path) -> dict:
         manifest = json.loads(manifest_path.read_text())
     except json.JSONDecodeError as e:
         raise CheckpointError(f"{manifest_path}: not valid JSON ({e})") from None
+    known = {"agent.eqx", "buffer.npz", "state.json", "metrics.csv"}
+    if not (isinstance(manifest, dict) and {"agent.eqx", "buffer.npz", "state.json"}
+            <= set(manifest) <= known and all(isinstance(v, str) for v in manifest.values())):
+        raise CheckpointError(f"{manifest_path}: not a checkpoint manifest (a mapping of "
+                              f"{sorted(known)} to SHA-256 digests); the checkpoint is damaged")
     for name, digest in manifest.items():
         f = ckpt / name
         if not f.exists():
