@@ -226,3 +226,30 @@ def test_malformed_manifest_is_a_checkpoint_error(tmp_path):
     (run / "checkpoint" / "manifest.json").write_text("[1, 2]")
     with pytest.raises(CheckpointError, match="not a checkpoint manifest"):
         validate(run / "checkpoint")
+
+
+def test_export_reads_no_env_code_and_deploy_gives_env_units(tmp_path, monkeypatch):
+    """A run on a user env whose box is [-2, 2]: export takes the sizes from spaces.json
+    (the env's factory is never called), deploy maps actions into the env's units."""
+    import numpy as np
+
+    import examples.point_env as point
+    from case_rl.deploy import load
+    from case_rl.experiments.export import export_agent
+
+    run = _train(tmp_path / "run", ["train.task=examples.point_env:make_env",
+                                    "train.total_steps=100"])
+    assert json.loads((run / "spaces.json").read_text())["env_action_high"] == [2.0]
+
+    def boom():
+        raise AssertionError("export imported and called the env factory")
+
+    monkeypatch.setattr(point, "make_env", boom)
+    from case_rl.envs import registry
+
+    monkeypatch.setattr(registry, "_REGISTRY", {})  # nothing cached either
+    art = export_agent(run, tmp_path / "p.zip")
+    policy = load(art)
+    action, info = policy.act(np.array([0.1, 0.0]))
+    np.testing.assert_allclose(info["env_action"], 2.0 * action, atol=1e-6)  # [-2, 2] box
+    np.testing.assert_allclose(policy.to_env_units([-1.0]), [-2.0])

@@ -1,7 +1,8 @@
 """Run an exported CASE policy + safety filter with JAX alone.
 
     policy = case_rl.deploy.load("policy.zip")
-    action, info = policy.act(obs)      # info["intervened"]: the filter replaced a_t
+    action, info = policy.act(obs)      # in [-1, 1]; info["env_action"]: in the env's units
+                                        # info["intervened"]: the filter replaced a_t
 
 This module imports only the standard library, NumPy and JAX (no training code, no
 environment library), so it is what goes onto the robot. The artifact is written by
@@ -41,9 +42,13 @@ class DeployedPolicy:
                                        (self.act_dim,))
             self.high = np.broadcast_to(np.asarray(meta["action_high"], np.float32),
                                         (self.act_dim,))
+            env_box = [meta.get("env_action_low"), meta.get("env_action_high")]
+            self.env_low, self.env_high = (None, None) if None in env_box else (
+                np.asarray(b, np.float64).reshape(self.act_dim) for b in env_box)
         except (KeyError, TypeError, ValueError) as e:
-            raise DeployError(f"meta.json: obs_dim, act_dim, action_low, action_high must be "
-                              f"numbers ({e}); export the run again") from None
+            raise DeployError(f"meta.json: obs_dim, act_dim, action_low, action_high (and "
+                              f"env_action_low/high) must be numbers ({e}); export the run "
+                              "again") from None
         try:
             self._act = export.deserialize(bytearray(act_blob))
             self._policy = export.deserialize(bytearray(policy_blob))
@@ -69,8 +74,22 @@ class DeployedPolicy:
                               "altered; do not use this artifact there")
         self._check_action(action)
         info = {"intervened": bool(triggered), "policy_action": policy_action,
-                "worst_safety_value": float(worst)}
+                "worst_safety_value": float(worst),
+                "env_action": None if getattr(self, "env_low", None) is None
+                else self.to_env_units(action)}
         return action, info
+
+    def to_env_units(self, action) -> np.ndarray:
+        """An action of the agents' [-1, 1] box in the env's own units, by the same linear
+        map the trainer applied (``low + (a + 1) / 2 (high - low)``). The same action
+        for tasks whose box is [-1, 1]; for an artifact exported before the env's box was
+        recorded, an error rather than a guess."""
+        if getattr(self, "env_low", None) is None:
+            raise DeployError("this artifact does not record the env's action box (exported "
+                              "by an older case-rl): map a in [-1, 1] onto your box with "
+                              "low + (a + 1) / 2 * (high - low), or export the run again")
+        a = np.asarray(action, np.float64)
+        return self.env_low + (a + 1.0) * 0.5 * (self.env_high - self.env_low)
 
     def _check_action(self, action: np.ndarray) -> None:
         # nothing is clipped: an action of the wrong shape or outside the box the policy

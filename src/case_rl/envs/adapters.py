@@ -183,6 +183,18 @@ class UnitBoxActions(gym.ActionWrapper):
         return self._low + (a + 1.0) * 0.5 * (self._high - self._low)
 
 
+def native_action_box(env) -> tuple[list[float], list[float]]:
+    """The env's own action bounds behind the agents' [-1, 1] (the box the rescaling maps
+    onto), as lists: what ``case_rl.deploy`` converts a deployed action into."""
+    e = env
+    while e is not None:
+        if isinstance(e, (UnitBoxActions, DmEnvAdapter)):
+            return np.asarray(e._low, float).tolist(), np.asarray(e._high, float).tolist()
+        e = getattr(e, "env", None)
+    box = env.action_space
+    return np.asarray(box.low, float).tolist(), np.asarray(box.high, float).tolist()
+
+
 def adapt(env, cost_fn: Callable | None = None, binarize: bool = False) -> gym.Env:
     """A user's env as a task factory returns it: a Gymnasium env with ``info["cost"]`` and
     [-1, 1] actions (``make``/``wrap`` add the API checks)."""

@@ -35,9 +35,32 @@ def read_config(path: Path):
         raise ConfigError(f"{path}: {e}") from None
 
 
-def load_agent(run_dir: str | Path, overrides: list[str] | None = None):
+def _recorded_spaces(run_dir: Path, cfg):
+    """(obs_dim, act_dim, spec) from the run's ``spaces.json`` without importing the env,
+    or None (a run written before it existed, or a known-cost config, which needs the
+    task's code)."""
+    from types import SimpleNamespace
+
+    path = run_dir / "spaces.json"
+    # a method that reads the task's known cost function (cost_source known or auto)
+    # needs the task's code: it is imported, never silently replaced
+    sources = {sec.get("cost_source") for sec in cfg.to_dict().values() if isinstance(sec, dict)}
+    if not path.exists() or sources & {"known", "auto"}:
+        return None
+    try:
+        rec = json.loads(path.read_text())
+        spec = SimpleNamespace(name=cfg.train.task, state_cost=None, **rec["spec"])
+        return int(rec["obs_dim"]), int(rec["act_dim"]), spec
+    except (ValueError, KeyError, TypeError) as e:
+        raise RunFilesError(f"{path}: damaged ({e}); delete it to read the sizes from the "
+                            "env instead") from None
+
+
+def load_agent(run_dir: str | Path, overrides: list[str] | None = None,
+               need_env: bool = True):
     """(agent, cfg) from a run directory: its ``config.json`` and the newest parameters
-    (``final_params.eqx`` if the run finished, else its checkpoint)."""
+    (``final_params.eqx`` if the run finished, else its checkpoint). ``need_env`` False
+    (export) takes the sizes from ``spaces.json`` and never imports the task's code."""
     from case_rl.training.checkpoint import CheckpointError, find, validate
 
     run_dir = Path(run_dir)
@@ -51,9 +74,13 @@ def load_agent(run_dir: str | Path, overrides: list[str] | None = None):
     cfg = read_config(cfg_path)
     if overrides:
         cfg = cfg.with_overrides(overrides)
-    spec = get_spec(cfg.train.task)
-    env = make(cfg.train.task)
-    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    recorded = None if need_env else _recorded_spaces(run_dir, cfg)
+    if recorded is not None:
+        obs_dim, act_dim, spec = recorded
+    else:
+        spec = get_spec(cfg.train.task)
+        env = make(cfg.train.task)
+        obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     agent = build_agent(cfg, obs_dim, act_dim, spec)
     final, ckpt = run_dir / "final_params.eqx", find(run_dir)
     try:

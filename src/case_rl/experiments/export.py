@@ -40,12 +40,22 @@ def exported_act(agent, use_filter: bool) -> bytes:
                              platforms=PLATFORMS)(spec).serialize()
 
 
+def env_action_box(run_dir: Path) -> dict:
+    """The env's own action bounds from the run's ``spaces.json`` (``{}`` for a run
+    written before it existed): deploy maps actions into them."""
+    path = run_dir / "spaces.json"
+    if not path.exists():
+        return {}
+    rec = json.loads(path.read_text())
+    return {"env_action_low": rec["env_action_low"], "env_action_high": rec["env_action_high"]}
+
+
 def export_agent(run_dir: str | Path, out: str | Path, overrides: list[str] | None = None) -> Path:
     out = Path(out)
     if out.is_dir():
         raise InputError(f"{out} is a directory; give the artifact's file path, e.g. "
                          f"{out / 'policy.zip'}")
-    agent, cfg = load_agent(run_dir, overrides)
+    agent, cfg = load_agent(run_dir, overrides, need_env=False)
     if not bool(all_finite(eqx.filter(agent.params, eqx.is_array))):
         raise TrainingDivergedError(f"{run_dir}: the parameters hold NaN/inf (the training "
                                     "diverged); nothing exported")
@@ -59,7 +69,8 @@ def export_agent(run_dir: str | Path, out: str | Path, overrides: list[str] | No
     meta = {
         "format": FORMAT, "task": cfg.train.task, "run_dir": str(run_dir),
         "obs_dim": agent.obs_dim, "act_dim": agent.act_dim, "action_low": -1.0,
-        "action_high": 1.0, "algo": cfg.ALGO, "eps_safe": getattr(agent, "eps_safe", None),
+        "action_high": 1.0, **env_action_box(Path(run_dir)),
+        "algo": cfg.ALGO, "eps_safe": getattr(agent, "eps_safe", None),
         "config": cfg.to_dict(),
         "platforms": list(PLATFORMS), "jax_version": jax.__version__,
         "sha256": {k: hashlib.sha256(v).hexdigest() for k, v in blobs.items()},

@@ -17,7 +17,7 @@ from case_rl.errors import CaseRLError
 LOCK_NAME = ".case-rl.lock"
 # what a run writes: a directory holding any of these already holds (part of) a run
 RUN_FILES = ("config.json", "metrics.csv", "final_params.eqx", "checkpoint", "checkpoint.old",
-             "checkpoint.tmp", "tensorboard")
+             "checkpoint.tmp", "tensorboard", "spaces.json")
 
 
 class RunDirectoryError(CaseRLError, RuntimeError):

@@ -95,6 +95,22 @@ def run_episode(env, agent, seed: int | None, explore: bool = True,
     return {k: np.asarray(v, np.float32) for k, v in ep.items()}, stats
 
 
+def write_spaces(out_dir: Path, env, spec) -> None:
+    """``spaces.json``: the sizes, the env's own action box and what the agent reads of the
+    task spec, so that export needs neither the env nor its code (deploy's env units)."""
+    import json
+
+    from case_rl.envs.adapters import native_action_box
+
+    low, high = native_action_box(env)
+    (out_dir / "spaces.json").write_text(json.dumps({
+        "obs_dim": int(env.observation_space.shape[0]),
+        "act_dim": int(env.action_space.shape[0]),
+        "env_action_low": low, "env_action_high": high,
+        "spec": {"eps_safe": spec.eps_safe, "cost_limit": spec.cost_limit,
+                 "episode_steps": spec.episode_steps}}, indent=1))
+
+
 class DeferredInterrupt:
     """The first Ctrl-C lets the running episode finish (its update and its metrics row)
     and then stops with a checkpoint, so a resumed run continues from a state an
@@ -184,6 +200,7 @@ class Trainer:
                     f"{self.out_dir} already holds a run ({found}); {hint}choose a new --out, "
                     "or pass --overwrite to replace it")
             clear_run(self.out_dir)
+        write_spaces(self.out_dir, self.env, self.spec)
         logger = RunLogger(self.out_dir, METRIC_COLUMNS, self.cfg, self.tensorboard,
                            resume_rows=self.episode, wandb=self.wandb,
                            resume_step=self.env_steps if resume else None)
