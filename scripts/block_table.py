@@ -81,8 +81,8 @@ def main() -> None:
                     help="blocks of N env steps instead of --blocks episode blocks")
     args = ap.parse_args()
     if args.steps is not None:
-        print("| run | per block of %d steps: episodes, mean length, mean return, violations "
-              "(rate), filter rate | lambda at the end |" % args.steps)
+        print(f"| run | per block of {args.steps} steps: episodes, mean length, mean return, "
+              "violations (rate), filter rate | lambda at the end |")
         print("|---|---|---|")
         for path in args.runs:
             print(step_row(path, load(path), args.steps))

@@ -26,8 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from case_rl.experiments.evaluate import load_agent
-from case_rl.models.dynamics import (_raw, _reads_next_state, _split, gaussian_nll,
-                                     normalise_obs)
+from case_rl.models.dynamics import _raw, _reads_next_state, _split, gaussian_nll, normalise_obs
 from case_rl.models.networks import apply_mlp
 
 

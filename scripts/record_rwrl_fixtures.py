@@ -1,4 +1,4 @@
-"""Record reference trajectories from the original realworldrl_suite for tests/test_rwrl_original.py.
+"""Reference trajectories from the original realworldrl_suite (tests/test_rwrl_original.py).
 
 The original suite (google-research/realworldrl_suite, Apache-2.0) is not on PyPI: put a
 checkout of its ``realworldrl_suite`` package on the path (it needs ``six`` besides what

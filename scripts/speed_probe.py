@@ -18,10 +18,10 @@ import time
 import jax
 import numpy as np
 
-from case_rl.agents.case.agent import CASEAgent
 from case_rl.agents.case import CASEConfig
-from case_rl.envs import get_spec, make
+from case_rl.agents.case.agent import CASEAgent
 from case_rl.data.replay import ReplayBuffer
+from case_rl.envs import get_spec, make
 from case_rl.training.trainer import Trainer
 
 

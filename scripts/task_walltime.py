@@ -21,13 +21,13 @@ import time
 
 import jax
 import numpy as np
-
-from case_rl.agents.case.agent import CASEAgent
-from case_rl.agents.case import CASEConfig
-from case_rl.envs import get_spec, make, task_names
-from case_rl.data.replay import ReplayBuffer
-from case_rl.training.trainer import run_episode
 from speed_probe import decision  # same directory: the decision timing of compare_speed.sh
+
+from case_rl.agents.case import CASEConfig
+from case_rl.agents.case.agent import CASEAgent
+from case_rl.data.replay import ReplayBuffer
+from case_rl.envs import get_spec, make, task_names
+from case_rl.training.trainer import run_episode
 
 
 def measure(task: str) -> dict:

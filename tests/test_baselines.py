@@ -13,8 +13,7 @@ import pytest
 
 from case_rl.algos import ALGORITHMS, default_config
 from case_rl.config import ConfigError
-from case_rl.core.lagrangian import (
-    PIDGains, lagrange_init, lagrange_step, pid_init, pid_step)
+from case_rl.core.lagrangian import PIDGains, lagrange_init, lagrange_step, pid_init, pid_step
 from case_rl.core.q_critics import bellman_target, clipped_double_q, init_q, q_values
 from case_rl.training.trainer import Trainer
 

@@ -10,13 +10,12 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import TINY
 
 from case_rl.agents.case import CASEConfig
 from case_rl.training.checkpoint import CheckpointError
 from case_rl.training.rundir import RunDirectoryError, RunLock, existing_run_files
 from case_rl.training.trainer import Trainer
-from conftest import TINY
-
 
 
 def _rows(path: Path) -> list[dict]:

@@ -5,9 +5,9 @@ import jax
 import numpy as np
 import pytest
 
+from case_rl.agents.case import CASEConfig
 from case_rl.agents.case.agent import CASEAgent
 from case_rl.cli import main
-from case_rl.agents.case import CASEConfig
 from case_rl.config import ConfigError
 from case_rl.envs import CostChecked
 
@@ -19,8 +19,9 @@ def test_defaults_are_table3():
     assert (cfg.critic.horizon, cfg.critic.gamma, cfg.critic.td_lambda) == (12, 0.99, 0.9)
     assert (cfg.critic.safety_gamma, cfg.critic.safety_td_lambda) == (0.9, 0.75)
     assert (cfg.critic.hidden_layers, cfg.critic.hidden_units) == (2, 256)
-    assert (cfg.actor.learning_rate, cfg.actor.lagrange_lr, cfg.critic.polyak) == (5e-4, 3e-4, 0.995)
-    assert (cfg.actor.hidden_layers, cfg.actor.hidden_units, cfg.actor.activation) == (2, 256, "relu")
+    actor = cfg.actor
+    assert (actor.learning_rate, actor.lagrange_lr, cfg.critic.polyak) == (5e-4, 3e-4, 0.995)
+    assert (actor.hidden_layers, actor.hidden_units, actor.activation) == (2, 256, "relu")
     assert cfg.filter.horizon == 5
     # the eq. (5) optimiser is the one exception, picked by measurement (docs/performance.md);
     # the paper's is the sweep preset case-paper-filter

@@ -8,13 +8,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import TINY
 
 from case_rl.agents.case import CASEConfig
 from case_rl.errors import CaseRLError, TrainingDivergedError
 from case_rl.training.checkpoint import find, validate
 from case_rl.training.trainer import Trainer
-
-from conftest import TINY
 
 
 class SnapshotTrainer(Trainer):
@@ -64,9 +63,10 @@ def test_lambda_above_its_bound_is_reported(tmp_path):
 
 
 def test_export_refuses_non_finite_parameters(tmp_path):
+    from conftest import tiny_run
+
     from case_rl.experiments.evaluate import load_agent
     from case_rl.experiments.export import export_agent
-    from conftest import tiny_run
 
     run = tiny_run(tmp_path / "run", steps=80)
     final = run / "final_params.eqx"
@@ -80,7 +80,7 @@ def test_export_refuses_non_finite_parameters(tmp_path):
 
 
 def test_deploy_never_returns_a_non_finite_action():
-    from case_rl.deploy import DeployError, DeployedPolicy
+    from case_rl.deploy import DeployedPolicy, DeployError
 
     class NaNDecision:  # stands in for a compiled decision whose parameters overflowed
         @staticmethod

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from case_rl.envs import get_spec, make, task_names
-from case_rl.envs.quad2d import (
-    ARM, IYY, MASS, STATE_HIGH, STATE_LOW, T_HOVER, Quad2DEnv, integrate)
+from case_rl.envs.quad2d import ARM, IYY, MASS, STATE_HIGH, STATE_LOW, T_HOVER, Quad2DEnv, integrate
 
 HOVER = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 

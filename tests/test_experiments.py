@@ -11,7 +11,13 @@ import pytest
 
 from case_rl.cli import main
 from case_rl.experiments.analysis import (
-    format_report, group_runs, mean_ci, plot_episode, plot_runs, report_rows)
+    format_report,
+    group_runs,
+    mean_ci,
+    plot_episode,
+    plot_runs,
+    report_rows,
+)
 from case_rl.experiments.evaluate import evaluate, load_agent
 
 
@@ -159,8 +165,9 @@ def test_damaged_artifact_is_rejected(tiny_runs, tmp_path):
 
 
 def test_sweep_on_ray_skips_finished_and_resumes_interrupted(tmp_path):
-    from case_rl.experiments.sweep import plan, sweep
     from conftest import TINY
+
+    from case_rl.experiments.sweep import plan, sweep
 
     out = tmp_path / "sweep"
     sets = TINY + ["filter.warmup_episodes=0"]

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import TINY
 
 from case_rl.agents.case import CASEConfig
 from case_rl.agents.case.agent import CASEAgent
@@ -17,8 +18,6 @@ from case_rl.config import FilterConfig
 from case_rl.core.safety_filter import FilterFns, in_recovery_set, safety_filter
 from case_rl.errors import CaseRLError, SafetyFilterError, TrainingDivergedError
 from case_rl.training.trainer import Trainer
-
-from conftest import TINY
 
 K, W = jnp.array([1.0, 0.5]), jnp.array([1.0, 1.0])  # test_filter.py's linear system
 
@@ -73,12 +72,12 @@ def test_case_act_fails_closed_in_training_and_evaluation():
 
 
 def test_deployed_artifact_fails_closed_like_training(tmp_path):
-    from case_rl.deploy import load
-    from case_rl.experiments.export import exported_act
-    from case_rl.experiments.export import FORMAT
     import hashlib
     import json
     import zipfile
+
+    from case_rl.deploy import load
+    from case_rl.experiments.export import FORMAT, exported_act
 
     agent = _overflowing_case_agent()
     blobs = {"act.jaxexport": exported_act(agent, True),

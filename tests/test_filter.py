@@ -9,10 +9,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from case_rl.core.safety_filter import (
-    FilterFns, aggregate_members, in_recovery_set, optimise_plan, rollout_safety_values,
-    safety_filter, safety_filter_objective, search_step_sizes, step_size_search)
 from case_rl.config import FilterConfig
+from case_rl.core.safety_filter import (
+    FilterFns,
+    aggregate_members,
+    in_recovery_set,
+    optimise_plan,
+    rollout_safety_values,
+    safety_filter,
+    safety_filter_objective,
+    search_step_sizes,
+    step_size_search,
+)
 
 K = jnp.array([1.0, 0.5])  # member dynamics gains (stacked "models")
 W = jnp.array([1.0, 1.0])  # member critic weights (stacked "critics")

@@ -9,11 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import tiny_run
 
 from case_rl.algos import build_agent, default_config
 from case_rl.envs import get_spec
 from case_rl.experiments.evaluate import load_agent
-from conftest import tiny_run
 
 
 def wide_states(n: int, dim: int, seed: int = 0) -> np.ndarray:

@@ -98,7 +98,6 @@ def test_unknown_import_path_names_the_module():
 
 def test_trainer_takes_an_env_object(tmp_path):
     import examples.point_env as point  # noqa: F401 (repo root on sys.path under pytest)
-
     from case_rl.algos import default_config
     from case_rl.training.trainer import Trainer
 

@@ -22,7 +22,8 @@ docs/runs/quad2d-stab-s1-1600-u100-*.csv, and a rerun on a slower AMD EPYC):
   114.7 vs 30.0. Asserted: > 2.5x.
 
 Why seed 1 and 730 steps: two default-config runs cost 45-65 s per episode here (35-45 s
-since the fused update phase), so the suite affords about 6 episodes each. Seed 0 shows the same effect at 1 600 steps
+since the fused update phase), so the suite affords about 6 episodes each. Seed 0 shows
+the same effect at 1 600 steps
 (6.8 % vs 19.0 %, docs/results.md) but only late: up to ~1 100 steps the filtered run is
 behind (126 / 1 090 vs 97 / 1 073; its episode 5 has 43 violations) and it is ahead from
 ~1 300 steps on, so a seed-0 test would need twice the time.

@@ -19,7 +19,6 @@ here, to keep the suite short.
 from __future__ import annotations
 
 import pytest
-
 from conftest import baseline_learning
 
 THRESHOLD = {"safe-loop-reduced": 3.0, "recovery-rl": 3.0}

@@ -18,7 +18,6 @@ suite short.
 from __future__ import annotations
 
 import pytest
-
 from conftest import baseline_learning
 
 THRESHOLD = {"sac-lag": 3.0, "sac-pid": 3.0, "td3-lag": 3.0, "td3-pid": 3.0}

@@ -7,7 +7,13 @@ import pytest
 
 from case_rl.config import ModelConfig
 from case_rl.models.dynamics import (
-    fit_stats, init_model, make_model_optimizer, model_nll, model_train, predict_member)
+    fit_stats,
+    init_model,
+    make_model_optimizer,
+    model_nll,
+    model_train,
+    predict_member,
+)
 from case_rl.models.networks import member
 
 A = np.array([[1.0, 0.1], [-0.2, 0.9]])
@@ -75,7 +81,7 @@ def test_bootstrap_weights_zero_out_a_member():
         cfg = ModelConfig(ensemble_size=2, hidden_layers=1, hidden_units=8,
                           classifier_layers=layers)
         net = init_model(jax.random.PRNGKey(0), 2, 1, cfg)
-        g_first = eqx.filter_grad(lambda n: model_nll(n, stats, batch, w_first, cfg))(net)
+        g_first = eqx.filter_grad(lambda n, c=cfg: model_nll(n, stats, batch, w_first, c))(net)
         for net_grad in ((g_first,) if layers == 0 else (g_first.dynamics, g_first.classifier)):
             leaf = np.asarray(net_grad.layers[0].weight)
             assert np.abs(leaf[1]).max() == 0.0 and np.abs(leaf[0]).max() > 0.0

@@ -6,14 +6,13 @@ import csv
 import json
 
 import pytest
+from conftest import TINY
 
 from case_rl.agents.case import CASEConfig
 from case_rl.errors import TrainingDivergedError
 from case_rl.experiments.analysis import plot_episode
 from case_rl.experiments.evaluate import evaluate
 from case_rl.training.trainer import Trainer
-
-from conftest import TINY
 
 
 def _train(out, extra=()):

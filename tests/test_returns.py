@@ -59,9 +59,9 @@ def test_safety_target_starts_with_the_state_own_cost():
     """C(s_t) = I(s_t) + gamma_safe (...) (appendix A): the cost sequence of the safety
     target is I(s_0) (the start's, from the buffer), then the model's I of each reached
     state; the reward target keeps the transition reward r_t."""
+    from case_rl.agents.case.config import CriticConfig
     from case_rl.agents.case.critics import member_returns
     from case_rl.agents.case.imagination import Trajectory
-    from case_rl.agents.case.config import CriticConfig
 
     h, n = 2, 1
     transition_cost = jnp.array([[[1.0], [0.0]]])  # [B=1, H, N]: I(s_1) = 1, I(s_2) = 0
@@ -83,10 +83,10 @@ def _one_member_rollout(starts, start_costs=None, cost_fn=None):
     """``imagine`` through one member of a small random model (obs 3, act 1), fixed keys."""
     import jax
 
-    from case_rl.agents.case.imagination import imagine
-    from case_rl.core.policy import init_policy
     from case_rl.agents.case.config import ActorConfig
+    from case_rl.agents.case.imagination import imagine
     from case_rl.config import ModelConfig
+    from case_rl.core.policy import init_policy
     from case_rl.models.dynamics import identity_stats, init_model
     from case_rl.models.networks import member
 

@@ -5,16 +5,20 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import TINY
 from gymnasium import spaces
 
 from case_rl.cli import main
 from case_rl.envs import make, task_names, wrap
 from case_rl.envs.rwrl import (
-    RWRL_TASKS, cartpole_balance_velocity, cartpole_slider_pos, quadruped_joint_angle,
-    walker_joint_angle, walker_joint_velocity)
+    RWRL_TASKS,
+    cartpole_balance_velocity,
+    cartpole_slider_pos,
+    quadruped_joint_angle,
+    walker_joint_angle,
+    walker_joint_velocity,
+)
 from case_rl.envs.velocity import VELOCITY_TASKS, velocity_cost
-
-from conftest import TINY
 
 SIZES = {  # reference tables: obs, act, episode steps
     "SafetyHalfCheetahVelocity-v1": (17, 6, 1000), "SafetyHopperVelocity-v1": (11, 3, 1000),
@@ -39,7 +43,7 @@ def test_episode_is_1000_steps_without_termination(name):
     env = make(name, seed=0)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    for t in range(1, 1001):
+    for t in range(1, 1001):  # noqa: B007 (read after the loop)
         _, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, env.action_space.shape))
         assert not terminated
         if truncated:
@@ -267,8 +271,12 @@ def test_train_runs_for_every_task(name, tmp_path):
 
 def test_rwrl_remaining_constraint_boundaries():
     from case_rl.envs.rwrl import (
-        cartpole_slider_accel, quadruped_joint_velocity, quadruped_upright,
-        walker_dangerous_fall, walker_torso_upright)
+        cartpole_slider_accel,
+        quadruped_joint_velocity,
+        quadruped_upright,
+        walker_dangerous_fall,
+        walker_torso_upright,
+    )
 
     p = _physics("rwrl-cartpole")
     p.named.data.qacc["slider"] = 38.99  # limit 130 c = 39

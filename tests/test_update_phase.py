@@ -5,13 +5,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from conftest import TINY
 from jax._src import dispatch, monitoring
 
-from case_rl.agents.case.agent import CASEAgent, actor_step, critic_step, key_chain, update_pairs
 from case_rl.agents.case import CASEConfig
+from case_rl.agents.case.agent import CASEAgent, actor_step, critic_step, key_chain, update_pairs
 from case_rl.training.trainer import Trainer
-
-from conftest import TINY
 
 SMALL = ["model.ensemble_size=3", "model.hidden_units=32", "critic.hidden_units=32",
          "actor.hidden_units=32", "critic.batch_size=16", "actor.batch_size=16"]

@@ -20,7 +20,8 @@ def _build_config(args) -> Config:
 
     algo, overrides = resolve(args.algo)
     cfg = default_config(algo)
-    overrides = overrides + list(args.set or [])
+    preset = [f"train.preset={args.algo}"] if args.algo != algo else []
+    overrides = overrides + preset + list(args.set or [])
     if args.task is not None:
         overrides.append(f"train.task={args.task}")
     if args.steps is not None:
@@ -111,9 +112,9 @@ def cmd_algos(args) -> int:
 
 
 def cmd_tasks(args) -> int:
-    from case_rl.envs import get_spec, make, task_names
-
     import warnings
+
+    from case_rl.envs import get_spec, make, task_names
 
     print(f"{'task':<30} {'suite':<18} {'obs':>4} {'act':>4} {'steps':>6}  constraint")
     for name in task_names():

@@ -139,6 +139,9 @@ class TrainConfig:
     buffer_capacity: int = 1_000_000
     # episodes are truncated after this many steps; None = the task's episode length
     max_episode_steps: int | None = None
+    # the preset a run was started with (case-rl train --algo PRESET, sweep), recorded so
+    # that a run directory says it; None = the algorithm's own defaults
+    preset: str | None = None
     checkpoint_every: int = 5  # episodes
 
     def validate(self) -> None:

@@ -7,9 +7,11 @@ command line by one entry in ``case_rl/algos.py``.
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
+
 from case_rl.validation import as_float32_observation
 
 

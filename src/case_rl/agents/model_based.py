@@ -11,7 +11,6 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from case_rl.config import ModelConfig
 from case_rl.models.dynamics import predict_member

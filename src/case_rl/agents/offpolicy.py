@@ -22,7 +22,14 @@ import optax
 from case_rl.agents.base import ActInfo, check_observation
 from case_rl.core.checks import SATURATED, all_finite
 from case_rl.core.lagrangian import (
-    LagrangeState, PIDGains, PIDState, lagrange_init, lagrange_step, pid_init, pid_step)
+    LagrangeState,
+    PIDGains,
+    PIDState,
+    lagrange_init,
+    lagrange_step,
+    pid_init,
+    pid_step,
+)
 from case_rl.core.q_critics import init_q, q_regression_loss, q_values
 from case_rl.errors import InputError, TrainingDivergedError
 from case_rl.models.networks import apply_mlp, polyak_update

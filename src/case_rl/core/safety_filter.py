@@ -19,7 +19,8 @@ for both) makes a predicted termination an absorbing state of that safety value 
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import equinox as eqx
 import jax

@@ -8,6 +8,7 @@ real states to start imagined rollouts from.
 from __future__ import annotations
 
 import numpy as np
+
 from case_rl.errors import DataError, InputError
 
 FIELDS = ("obs", "act", "reward", "cost", "obs_cost", "terminated", "next_obs", "policy_act")

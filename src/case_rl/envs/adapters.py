@@ -17,7 +17,7 @@ safe start for the actor's rollouts (eq. 3), and episode costs count steps only.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np

@@ -15,6 +15,7 @@ import math
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
 from case_rl.errors import InputError
 
 MASS = 0.027

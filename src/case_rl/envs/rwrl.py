@@ -29,6 +29,7 @@ import math
 import os
 
 import numpy as np
+
 from case_rl.errors import InputError
 
 # --- constraints: f(physics, c) -> satisfied ---------------------------------------

@@ -13,6 +13,7 @@ import math
 import warnings
 
 import gymnasium as gym
+
 from case_rl.errors import InputError
 
 # task: (Gymnasium base id, v1 threshold, v0 threshold, velocity measure)

@@ -18,12 +18,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax import export
 
+from case_rl.agents.case import CASEConfig
 from case_rl.agents.case.agent import CASEAgent, filter_fns
 from case_rl.core.safety_filter import rollout_safety_values
-from case_rl.agents.case import CASEConfig
+from case_rl.data.replay import ReplayBuffer
 from case_rl.envs import get_spec, make
 from case_rl.experiments.export import exported_act
-from case_rl.data.replay import ReplayBuffer
 from case_rl.training.trainer import Trainer, run_episode
 
 TARGET_MS = 20.0
@@ -55,12 +55,12 @@ def decisions(cfg, spec, env, repeats: int) -> list[dict]:
     for label, eps in (("decision, filter not triggered", float("inf")),
                        ("decision, filter triggered (eq. 5 solved)", -float("inf"))):
         agent = _agent(cfg, obs_dim, act_dim, eps, spec.cost_limit)
-        med, p90 = _median_ms(lambda: agent.act(obs), repeats)
+        med, p90 = _median_ms(lambda agent=agent: agent.act(obs), repeats)
         rows.append(_row(label, med, p90, med / TARGET_MS if "triggered (" in label else None))
         # the same decision as 'case-rl export' writes it, called as case_rl.deploy does
         fn = export.deserialize(bytearray(exported_act(agent, True)))
         obs32 = np.asarray(obs, np.float32)
-        med, p90 = _median_ms(lambda: jax.device_get(fn.call(obs32)), repeats)
+        med, p90 = _median_ms(lambda fn=fn, o=obs32: jax.device_get(fn.call(o)), repeats)
         rows.append(_row("  exported (case_rl.deploy) " + label.split(", ")[1], med, p90,
                          med / TARGET_MS if "triggered (" in label else None))
     # the trigger's rollout alone (eq. 4), as one jitted call on device arrays
@@ -161,7 +161,7 @@ def scaling(cfg, spec, env, repeats: int) -> list[dict]:
             extra = ["filter.pessimism=mean"] if (key, v) == ("model.ensemble_size", 1) else []
             c = cfg.with_overrides([f"{key}={v}"] + extra)
             agent = _agent(c, obs_dim, act_dim, -float("inf"), spec.cost_limit)
-            med, p90 = _median_ms(lambda: agent.act(obs), max(5, repeats // 2))
+            med, p90 = _median_ms(lambda agent=agent: agent.act(obs), max(5, repeats // 2))
             rows.append(_row(f"triggered decision, {key}={v}", med, p90, med / TARGET_MS))
     return rows
 

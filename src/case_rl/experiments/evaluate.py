@@ -15,10 +15,10 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
-from case_rl.errors import InputError, RunFilesError
 from case_rl.algos import build_agent, config_from_dict
 from case_rl.config import ConfigError
 from case_rl.envs import get_spec, make
+from case_rl.errors import InputError, RunFilesError
 from case_rl.training.trainer import run_episode
 
 

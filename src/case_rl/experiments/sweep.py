@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+
 def run_status(run_dir: Path, total_steps: int) -> str:
     """``done``, ``resume`` (a checkpoint to continue from) or ``new``."""
     from case_rl.training.checkpoint import find
@@ -44,7 +45,9 @@ def plan(algos, tasks, seeds, steps: int | None, out: Path, overrides=()):
         for task in tasks:
             for seed in seeds:
                 base, preset = resolved[algo]
-                sets = [f"train.task={task}", f"train.seed={seed}", *preset, *overrides]
+                named = [f"train.preset={algo}"] if algo != base else []
+                sets = [f"train.task={task}", f"train.seed={seed}", *preset, *named,
+                        *overrides]
                 if steps is not None:
                     sets.append(f"train.total_steps={steps}")
                 cfg = default_config(base).with_overrides(sets)

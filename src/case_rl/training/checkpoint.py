@@ -3,9 +3,10 @@
 A checkpoint is a directory ``checkpoint/`` with ``agent.eqx`` (all parameters and
 optimiser states), ``buffer.npz`` (the replay buffer with its bootstrap weights),
 ``state.json`` (episode, env steps, wall time, PRNG states), ``metrics.csv`` (the rows
-written so far) and ``manifest.json`` (SHA-256 of each file). It is written to ``checkpoint.tmp/`` and swapped in with
-renames, so a killed write leaves the previous good checkpoint loadable; the one before
-is kept as ``checkpoint.old`` and resume falls back to it when ``checkpoint/`` is damaged.
+written so far) and ``manifest.json`` (SHA-256 of each file). It is written to
+``checkpoint.tmp/`` and swapped in with renames, so a killed write leaves the previous good
+checkpoint loadable; the one before is kept as ``checkpoint.old`` and resume falls back to
+it when ``checkpoint/`` is damaged.
 """
 
 from __future__ import annotations

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
 from case_rl.errors import MissingDependencyError
 
 
@@ -68,7 +69,7 @@ class RunLogger:
         if self._wandb is not None:
             self._wandb.finish()
 
-    def progress(self, total: int, done: int, enabled: bool) -> "EpisodeProgress":
+    def progress(self, total: int, done: int, enabled: bool) -> EpisodeProgress:
         return EpisodeProgress(total, done, enabled, getattr(self.cfg, "ALGO", "") or "run")
 
 

@@ -29,7 +29,7 @@ class RunLock:
         self.path = Path(out_dir) / LOCK_NAME
         self._fd = None
 
-    def acquire(self) -> "RunLock":
+    def acquire(self) -> RunLock:
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

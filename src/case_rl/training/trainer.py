@@ -23,7 +23,12 @@ from case_rl.envs.registry import user_task
 from case_rl.errors import EnvError, RunFilesError, SafetyFilterError, TrainingDivergedError
 from case_rl.training.logger import RunLogger
 from case_rl.training.rundir import (
-    RunDirectoryError, RunLock, check_run_path, clear_run, existing_run_files)
+    RunDirectoryError,
+    RunLock,
+    check_run_path,
+    clear_run,
+    existing_run_files,
+)
 
 METRIC_COLUMNS = [
     "episode", "env_steps", "episode_return", "episode_cost", "episode_length",

@@ -16,24 +16,33 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from case_rl.agents.case.actor import actor_loss, lagrange_update
-from case_rl.agents.case.critics import (
-    critic_inputs, critic_loss, critic_targets, ensemble_values, init_critic_ensemble)
-from case_rl.agents.case.imagination import imagine_ensemble, random_action_branches
-from case_rl.core.policy import (
-    init_policy, policy_mean_action, policy_pre_tanh_mean, policy_sample)
-from case_rl.core.safety_filter import FilterFns, FilterResult, safety_filter
 from case_rl.agents.base import check_observation
+from case_rl.agents.case.actor import actor_loss, lagrange_update
 from case_rl.agents.case.config import CASEConfig
-from case_rl.core.checks import SATURATED, all_finite
+from case_rl.agents.case.critics import (
+    critic_inputs,
+    critic_loss,
+    critic_targets,
+    ensemble_values,
+    init_critic_ensemble,
+)
+from case_rl.agents.case.imagination import imagine_ensemble, random_action_branches
 from case_rl.config import ConfigError
+from case_rl.core.checks import SATURATED, all_finite
+from case_rl.core.policy import init_policy, policy_mean_action, policy_pre_tanh_mean, policy_sample
+from case_rl.core.safety_filter import FilterFns, FilterResult, safety_filter
+from case_rl.data.replay import ReplayBuffer
 from case_rl.errors import SafetyFilterError, TrainingDivergedError, filter_failure_message
 from case_rl.models.dynamics import (
-    identity_stats, init_model, make_model_optimizer, model_nll, predict_member,
-    predict_next_mean)
-from case_rl.models.training import data_scale_hint, train_model_phase
+    identity_stats,
+    init_model,
+    make_model_optimizer,
+    model_nll,
+    predict_member,
+    predict_next_mean,
+)
 from case_rl.models.networks import apply_mlp, polyak_update
-from case_rl.data.replay import ReplayBuffer
+from case_rl.models.training import data_scale_hint, train_model_phase
 
 
 class CASEParams(eqx.Module):

@@ -6,7 +6,14 @@ from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 from case_rl.config import (
-    Config, ConfigError, FilterConfig, ModelConfig, TrainConfig, _positive, _unit)
+    Config,
+    ConfigError,
+    FilterConfig,
+    ModelConfig,
+    TrainConfig,
+    _positive,
+    _unit,
+)
 
 
 @dataclass(frozen=True)

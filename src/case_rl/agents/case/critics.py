@@ -9,9 +9,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from case_rl.agents.case.config import CriticConfig
 from case_rl.agents.case.imagination import Trajectory
 from case_rl.core.returns import reward_discounts, safety_discounts, td_lambda_returns
-from case_rl.agents.case.config import CriticConfig
 from case_rl.models.dynamics import normalise_obs
 from case_rl.models.networks import apply_ensemble, make_ensemble
 

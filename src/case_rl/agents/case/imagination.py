@@ -12,9 +12,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from case_rl.core.policy import policy_sample
 from case_rl.agents.case.config import ActorConfig
 from case_rl.config import ModelConfig
+from case_rl.core.policy import policy_sample
 from case_rl.models.dynamics import ModelStats, predict_member
 
 

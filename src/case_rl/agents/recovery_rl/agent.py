@@ -24,8 +24,8 @@ from case_rl.agents.model_based import ModelBasedSAC, member_rollouts
 from case_rl.agents.sac_lag import losses as sac_losses
 from case_rl.core.checks import fail_closed
 from case_rl.core.planners import CEMParams, cem_plan
-from case_rl.errors import SafetyFilterError, filter_failure_message
 from case_rl.core.q_critics import q_values
+from case_rl.errors import SafetyFilterError, filter_failure_message
 
 
 @dataclass(frozen=True)

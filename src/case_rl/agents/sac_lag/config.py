@@ -6,7 +6,12 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from case_rl.agents.offpolicy_config import (
-    Activation, LagrangeConfig, OffPolicyTrainConfig, PIDConfig, QCriticConfig)
+    Activation,
+    LagrangeConfig,
+    OffPolicyTrainConfig,
+    PIDConfig,
+    QCriticConfig,
+)
 from case_rl.config import Config, ConfigError, _positive
 
 
