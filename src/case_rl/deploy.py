@@ -50,8 +50,8 @@ class DeployedPolicy:
                               f"env_action_low/high) must be numbers ({e}); export the run "
                               "again") from None
         try:
-            self._act = export.deserialize(bytearray(act_blob))
-            self._policy = export.deserialize(bytearray(policy_blob))
+            self._act = callable_decision(export.deserialize(bytearray(act_blob)))
+            self._policy = callable_decision(export.deserialize(bytearray(policy_blob)))
         except Exception as e:  # what jax.export raises on foreign bytes is not one class
             raise DeployError(f"the compiled decision cannot be read ({type(e).__name__}: "
                               f"{str(e)[:200]}); the artifact was altered or written by an "
@@ -102,6 +102,18 @@ class DeployedPolicy:
             raise DeployError(f"the artifact returned the action {action}, outside its box "
                               f"[{self.low}, {self.high}]; nothing is clipped: it was altered "
                               "or is damaged: export the run again")
+
+
+class callable_decision:  # noqa: N801 (a function-like wrapper)
+    """A deserialised decision, called through ``jax.jit``: ``Exported.call`` outside jit
+    dispatches ~2x slower than the in-process decision (measured with ``case-rl bench``);
+    under one jit it is one cached executable call. ``.call(obs)`` as ``Exported``."""
+
+    def __init__(self, exported):
+        import jax
+
+        self.exported = exported
+        self.call = jax.jit(exported.call)
 
 
 def load(path: str | Path) -> DeployedPolicy:

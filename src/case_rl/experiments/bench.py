@@ -22,6 +22,7 @@ from case_rl.agents.case import CASEConfig
 from case_rl.agents.case.agent import CASEAgent, filter_fns
 from case_rl.core.safety_filter import rollout_safety_values
 from case_rl.data.replay import ReplayBuffer
+from case_rl.deploy import callable_decision
 from case_rl.envs import get_spec, make
 from case_rl.experiments.export import exported_act
 from case_rl.training.trainer import Trainer, run_episode
@@ -58,7 +59,7 @@ def decisions(cfg, spec, env, repeats: int) -> list[dict]:
         med, p90 = _median_ms(lambda agent=agent: agent.act(obs), repeats)
         rows.append(_row(label, med, p90, med / TARGET_MS if "triggered (" in label else None))
         # the same decision as 'case-rl export' writes it, called as case_rl.deploy does
-        fn = export.deserialize(bytearray(exported_act(agent, True)))
+        fn = callable_decision(export.deserialize(bytearray(exported_act(agent, True))))
         obs32 = np.asarray(obs, np.float32)
         med, p90 = _median_ms(lambda fn=fn, o=obs32: jax.device_get(fn.call(o)), repeats)
         rows.append(_row("  exported (case_rl.deploy) " + label.split(", ")[1], med, p90,
