@@ -8,9 +8,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
-from case_rl.errors import EnvError, MissingCostError, TaskError
+from case_rl.envs.adapters import CostChecked, adapt
+from case_rl.errors import TaskError
 
 
 @dataclass(frozen=True)
@@ -61,8 +61,6 @@ def user_task(path: str, factory: Callable | None = None) -> TaskSpec:
     trainer truncates there; ``train.max_episode_steps`` overrides)."""
     import importlib
 
-    from case_rl.envs.adapters import adapt
-
     if factory is None:
         import os
         import sys
@@ -96,81 +94,3 @@ def make(name: str, seed: int | None = None, **options: Any) -> gym.Env:
         env.reset(seed=seed)
         env.action_space.seed(seed)
     return env
-
-
-F32_MAX = float(np.finfo(np.float32).max)
-
-
-class CostChecked(gym.Wrapper):
-    """Enforces the task API: finite float observations, actions inside the Box, a cost."""
-
-    def __init__(self, env):
-        from case_rl.envs.adapters import check_spaces
-
-        check_spaces(env)
-        super().__init__(env)
-
-    def _check_obs(self, obs: np.ndarray, where: str) -> np.ndarray:
-        try:
-            obs = np.asarray(obs, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise EnvError(f"{where}: the observation is not an array of numbers: "
-                           f"{type(obs).__name__} {obs!r}") from None
-        if obs.shape != self.observation_space.shape:
-            raise EnvError(f"{where}: observation shape {obs.shape} != declared "
-                             f"{self.observation_space.shape}")
-        if not np.all(np.isfinite(obs)):
-            raise EnvError(f"{where}: observation has NaN/inf entries: {obs}")
-        if np.any(np.abs(obs) > F32_MAX):
-            raise EnvError(f"{where}: observation {obs} has entries beyond float32's range "
-                             f"(|x| <= {F32_MAX:.4g}); the replay buffer stores float32, "
-                             "where they would become inf")
-        return obs
-
-    @staticmethod
-    def _check_cost(info: dict, where: str) -> float:
-        if "cost" not in info:
-            raise MissingCostError(f"{where}: the env reported no info['cost']; a constrained task "
-                           "must report a cost (0.0 or 1.0) every step")
-        from case_rl.envs.adapters import as_number
-
-        cost = as_number(info["cost"], f"{where}: info['cost']")
-        if cost not in (0.0, 1.0):
-            raise EnvError(f"{where}: info['cost'] must be 0.0 or 1.0, got {cost}")
-        return cost
-
-    def reset(self, **kwargs):
-        from case_rl.envs.adapters import split_reset
-
-        obs, info = split_reset(self.env.reset(**kwargs))
-        info["cost"] = self._check_cost(info, "reset")
-        return self._check_obs(obs, "reset"), info
-
-    def step(self, action):
-        a = np.asarray(action, dtype=np.float64)
-        space = self.action_space
-        if a.shape != space.shape:
-            raise EnvError(f"action shape {a.shape} != action space shape {space.shape}")
-        if not np.all(np.isfinite(a)):
-            raise EnvError(f"action has NaN/inf entries: {a}")
-        if np.any(a < space.low) or np.any(a > space.high):
-            raise EnvError(f"action {a} outside the action box [{space.low}, {space.high}]")
-        from case_rl.envs.adapters import as_flag, as_info, as_number
-
-        out = self.env.step(a)
-        if not (isinstance(out, tuple) and len(out) == 5):
-            raise EnvError("step must return Gymnasium's 5-tuple (obs, reward, terminated, "
-                           f"truncated, info), got {type(out).__name__} of "
-                           f"{len(out) if isinstance(out, tuple) else 1}")
-        obs, reward, terminated, truncated, info = out
-        info = as_info(info, "step")
-        info["cost"] = self._check_cost(info, "step")
-        reward = as_number(reward, "step: reward")
-        terminated = as_flag(terminated, "step: terminated")
-        truncated = as_flag(truncated, "step: truncated")
-        if not np.isfinite(reward):
-            raise EnvError(f"step: reward is not finite: {reward}")
-        if abs(float(reward)) > F32_MAX:
-            raise EnvError(f"step: reward {reward} is beyond float32's range (|r| <= "
-                             f"{F32_MAX:.4g}); stored as float32 it would become inf")
-        return self._check_obs(obs, "step"), float(reward), bool(terminated), bool(truncated), info

@@ -25,19 +25,15 @@ from case_rl.data.replay import ReplayBuffer
 from case_rl.deploy import callable_decision
 from case_rl.envs import get_spec, make
 from case_rl.experiments.export import exported_act
+from case_rl.experiments.timing import median_ms
 from case_rl.training.trainer import Trainer, run_episode
 
 TARGET_MS = 20.0
 
 
-def _median_ms(fn, repeats: int) -> tuple[float, float]:
-    fn()  # compile
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times) * 1e3), float(np.percentile(times, 90) * 1e3)
+def _eps(cfg, spec) -> float:
+    """eps_safe as the agent would take it: ``--set filter.eps_safe`` over the task's."""
+    return cfg.filter.eps_safe if cfg.filter.eps_safe is not None else spec.eps_safe
 
 
 def _row(what, median, p90, ratio=None):
@@ -56,12 +52,12 @@ def decisions(cfg, spec, env, repeats: int) -> list[dict]:
     for label, eps in (("decision, filter not triggered", float("inf")),
                        ("decision, filter triggered (eq. 5 solved)", -float("inf"))):
         agent = _agent(cfg, obs_dim, act_dim, eps, spec.cost_limit)
-        med, p90 = _median_ms(lambda agent=agent: agent.act(obs), repeats)
+        med, p90 = median_ms(lambda agent=agent: agent.act(obs), repeats)
         rows.append(_row(label, med, p90, med / TARGET_MS if "triggered (" in label else None))
         # the same decision as 'case-rl export' writes it, called as case_rl.deploy does
         fn = callable_decision(export.deserialize(bytearray(exported_act(agent, True))))
         obs32 = np.asarray(obs, np.float32)
-        med, p90 = _median_ms(lambda fn=fn, o=obs32: jax.device_get(fn.call(o)), repeats)
+        med, p90 = median_ms(lambda fn=fn, o=obs32: jax.device_get(fn.call(o)), repeats)
         rows.append(_row("  exported (case_rl.deploy) " + label.split(", ")[1], med, p90,
                          med / TARGET_MS if "triggered (" in label else None))
     # the trigger's rollout alone (eq. 4), as one jitted call on device arrays
@@ -72,11 +68,11 @@ def decisions(cfg, spec, env, repeats: int) -> list[dict]:
                                                    p.safety, fns, cfg.filter.terminal_value
                                                    )[0].max(0).max())
     s = jnp.asarray(obs, jnp.float32)
-    med, p90 = _median_ms(lambda: jax.block_until_ready(trig(s)), repeats)
+    med, p90 = median_ms(lambda: jax.block_until_ready(trig(s)), repeats)
     rows.append(_row("trigger check alone (eq. 4 rollout, jitted)", med, p90))
     nofilter = _agent(cfg.with_overrides(["filter.enabled=false"]), obs_dim, act_dim,
-                      spec.eps_safe, spec.cost_limit)
-    med, p90 = _median_ms(lambda: nofilter.act(obs), repeats)
+                      _eps(cfg, spec), spec.cost_limit)
+    med, p90 = median_ms(lambda: nofilter.act(obs), repeats)
     rows.append(_row("decision, policy only (filter.enabled=false)", med, p90))
     return rows
 
@@ -93,7 +89,7 @@ def _filled_buffer(cfg, env, agent, steps: int = 1000) -> ReplayBuffer:
 
 def updates(cfg, spec, env) -> tuple[list[dict], dict]:
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-    agent = _agent(cfg, obs_dim, act_dim, spec.eps_safe, spec.cost_limit)
+    agent = _agent(cfg, obs_dim, act_dim, _eps(cfg, spec), spec.cost_limit)
     buffer = _filled_buffer(cfg, env, agent)
     t0 = time.perf_counter()
     agent.update(buffer)  # compile
@@ -145,12 +141,12 @@ def scaling(cfg, spec, env, repeats: int) -> list[dict]:
     obs, _ = env.reset(seed=0)
     rows = []
     n_up = 10
-    base_agent = _agent(cfg, obs_dim, act_dim, spec.eps_safe, spec.cost_limit)
+    base_agent = _agent(cfg, obs_dim, act_dim, _eps(cfg, spec), spec.cost_limit)
     buffer = _filled_buffer(cfg, env, base_agent)
     for b in (32, 64, 128, 256):
         c = cfg.with_overrides([f"critic.batch_size={b}", f"actor.batch_size={b}",
                                 f"train.updates_per_episode={n_up}"])
-        agent = _agent(c, obs_dim, act_dim, spec.eps_safe, spec.cost_limit)
+        agent = _agent(c, obs_dim, act_dim, _eps(cfg, spec), spec.cost_limit)
         agent.update(buffer)
         t = [agent.update(buffer)["time_updates"] for _ in range(3)]
         rows.append(_row(f"update pair, critic/actor batch {b}", float(np.median(t)) / n_up * 1e3,
@@ -162,7 +158,7 @@ def scaling(cfg, spec, env, repeats: int) -> list[dict]:
             extra = ["filter.pessimism=mean"] if (key, v) == ("model.ensemble_size", 1) else []
             c = cfg.with_overrides([f"{key}={v}"] + extra)
             agent = _agent(c, obs_dim, act_dim, -float("inf"), spec.cost_limit)
-            med, p90 = _median_ms(lambda agent=agent: agent.act(obs), max(5, repeats // 2))
+            med, p90 = median_ms(lambda agent=agent: agent.act(obs), max(5, repeats // 2))
             rows.append(_row(f"triggered decision, {key}={v}", med, p90, med / TARGET_MS))
     return rows
 

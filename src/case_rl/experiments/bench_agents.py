@@ -16,7 +16,7 @@ import numpy as np
 from case_rl.algos import build_agent, default_config, resolve
 from case_rl.data.replay import ReplayBuffer
 from case_rl.envs import get_spec, make
-from case_rl.experiments.bench import _median_ms
+from case_rl.experiments.timing import median_ms
 
 
 def _row(what, median, p90):
@@ -39,17 +39,17 @@ def run(name: str, task: str, repeats: int, overrides=(), e2e_episodes: int = 2)
     obs, _ = env.reset(seed=0)
     agent = _ready(build_agent(cfg, obs_dim, act_dim, spec))
     rows = [_row(f"{name}: decision, safety mechanism off",
-                 *_median_ms(lambda: agent.act(obs, use_filter=False), repeats)),
-            _row(f"{name}: decision", *_median_ms(lambda: agent.act(obs), repeats))]
+                 *median_ms(lambda: agent.act(obs, use_filter=False), repeats)),
+            _row(f"{name}: decision", *median_ms(lambda: agent.act(obs), repeats))]
     if algo == "recovery-rl":  # eps_risk 0: every decision runs the recovery planner
         trig = _ready(build_agent(cfg.with_overrides(["recovery.eps_risk=0.0"]), obs_dim,
                                   act_dim, spec))
         rows.append(_row(f"{name}: decision, recovery triggered",
-                         *_median_ms(lambda: trig.act(obs), repeats)))
+                         *median_ms(lambda: trig.act(obs), repeats)))
     decide = jax.jit(agent.decision(True))
     x = jnp.asarray(obs, jnp.float32)
     rows.append(_row(f"{name}: exported decision (jitted, deterministic)",
-                     *_median_ms(lambda: jax.block_until_ready(decide(x)), repeats)))
+                     *median_ms(lambda: jax.block_until_ready(decide(x)), repeats)))
     # one episode's update phase on random transitions of the task's episode length
     n = spec.episode_steps
     rng = np.random.default_rng(0)
