@@ -24,12 +24,14 @@ def test_defaults_are_table3():
     assert (actor.hidden_layers, actor.hidden_units, actor.activation) == (2, 256, "relu")
     assert cfg.filter.horizon == 5
     # the eq. (5) optimiser is the one exception, picked by measurement (docs/performance.md);
-    # the paper's is the sweep preset case-paper-filter
+    # the paper's is the preset case-paper (Table 3 as printed)
     assert (cfg.filter.optimizer, cfg.filter.optimization_steps, cfg.filter.learning_rate) == (
         "adam", 10, 0.2)
     from case_rl.algos import PRESETS
-    paper = CASEConfig().with_overrides(PRESETS["case-paper-filter"][1]).filter
-    assert (paper.optimizer, paper.optimization_steps, paper.learning_rate) == ("sgd", 50, 0.1)
+    paper = CASEConfig().with_overrides(PRESETS["case-paper"][1])
+    assert (paper.filter.optimizer, paper.filter.optimization_steps,
+            paper.filter.learning_rate) == ("sgd", 50, 0.1)
+    assert paper.model.updates_per_step is None  # the paper gives no model budget
 
 
 def _preset_names():

@@ -75,9 +75,11 @@ PRESETS: dict[str, tuple[str, list[str]]] = {
     "case-mean": ("case", ["filter.pessimism=mean"]),
     "case-notail": ("case", ["filter.base_policy_tail=false"]),
     "case-safety-termination": ("case", ["critic.safety_uses_termination=true"]),
-    # Table 3's filter optimiser as printed: 50 plain gradient steps at lr 0.1
-    "case-paper-filter": ("case", ["filter.optimizer=sgd", "filter.optimization_steps=50",
-                                   "filter.learning_rate=0.1"]),
+    # Table 3 as printed: its filter optimiser (50 plain gradient steps at lr 0.1), and
+    # where the paper is silent the settings case-rl used before it fitted the model per
+    # env step (100 model steps per episode)
+    "case-paper": ("case", ["filter.optimizer=sgd", "filter.optimization_steps=50",
+                            "filter.learning_rate=0.1", "model.updates_per_step=null"]),
     # the paper's "LOOP" (Table 1): its planner budget tuned down from the original
     # ("LOOP Slow" = safe-loop at its defaults, OmniSafe's budget)
     "safe-loop-reduced": ("safe-loop", ["planner.iterations=2", "planner.samples=50"]),

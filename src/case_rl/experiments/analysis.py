@@ -80,7 +80,7 @@ def load_run(run_dir: str | Path) -> dict:
 
 def preset_name(cfg, raw: dict) -> str:
     """The run's algorithm, or the name of the preset it was run as (``safe-loop-reduced``,
-    ``case-paper-filter``: presets that change keys other than the ablation switches, which
+    ``case-paper``: presets that change keys other than the ablation switches, which
     the method name spells out instead)."""
     from case_rl.algos import PRESETS, default_config
 
