@@ -14,8 +14,8 @@ from conftest import TINY
 
 from case_rl.agents.case import CASEConfig
 from case_rl.agents.case.agent import CASEAgent
-from case_rl.config import FilterConfig
-from case_rl.core.safety_filter import FilterFns, in_recovery_set, safety_filter
+from case_rl.agents.case.config import FilterConfig
+from case_rl.agents.case.safety_filter import FilterFns, in_recovery_set, safety_filter
 from case_rl.errors import CaseRLError, SafetyFilterError, TrainingDivergedError
 from case_rl.training.trainer import Trainer
 

@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from case_rl.config import FilterConfig
-from case_rl.core.safety_filter import (
+from case_rl.agents.case.config import FilterConfig
+from case_rl.agents.case.safety_filter import (
     FilterFns,
     aggregate_members,
     in_recovery_set,

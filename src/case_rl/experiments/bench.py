@@ -20,7 +20,7 @@ from jax import export
 
 from case_rl.agents.case import CASEConfig
 from case_rl.agents.case.agent import CASEAgent, filter_fns
-from case_rl.core.safety_filter import rollout_safety_values
+from case_rl.agents.case.safety_filter import rollout_safety_values
 from case_rl.data.replay import ReplayBuffer
 from case_rl.deploy import callable_decision
 from case_rl.envs import get_spec, make

@@ -27,10 +27,10 @@ from case_rl.agents.case.critics import (
     init_critic_ensemble,
 )
 from case_rl.agents.case.imagination import imagine_ensemble, random_action_branches
+from case_rl.agents.case.safety_filter import FilterFns, FilterResult, safety_filter
 from case_rl.config import ConfigError
 from case_rl.core.checks import SATURATED, all_finite
 from case_rl.core.policy import init_policy, policy_mean_action, policy_pre_tanh_mean, policy_sample
-from case_rl.core.safety_filter import FilterFns, FilterResult, safety_filter
 from case_rl.data.replay import ReplayBuffer
 from case_rl.errors import SafetyFilterError, TrainingDivergedError, filter_failure_message
 from case_rl.models.dynamics import (

@@ -1,19 +1,70 @@
-"""CASE's configuration: Table 3's defaults, the shared sections plus CASE's own."""
+"""CASE's configuration: Table 3's defaults, the shared sections plus CASE's own (its
+critics, its constrained actor and its safety filter)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 from case_rl.config import (
     Config,
     ConfigError,
-    FilterConfig,
     ModelConfig,
     TrainConfig,
     _positive,
     _unit,
 )
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Pessimistic planning-based safety filter (section 3.2, Table 3)."""
+
+    enabled: bool = True  # false: explore with pi_theta alone (appendix A)
+    horizon: int = 5  # H_filter
+    # m + 1 planned actions u_t..u_{t+m}; the base policy fills the rest of H_filter.
+    plan_steps: int = 3  # not in paper
+    # Table 3 gives 50 plain gradient steps at lr 0.1 (the paper's preset, ~70 ms a
+    # decision here); the default is adam, 10 steps at lr 0.2: lower eq. (5) objectives
+    # on 200 triggered states in ~16 ms (docs/performance.md, the table it was picked from)
+    optimization_steps: int = 10  # not the paper's 50: see above
+    learning_rate: float = 0.2  # not the paper's 0.1: see above
+    # update rule on eq. (5): the paper's plain gradient descent ("sgd"), adam, or
+    # "search": gradient steps whose size is picked among search_candidates sizes scored
+    # in one batched rollout, stopping when none improves (optimization_steps = at most)
+    optimizer: Literal["sgd", "adam", "search"] = "adam"  # not the paper's sgd: see above
+    search_candidates: int = 8  # not in paper: step sizes learning_rate * 2^(-2..5)
+    # eps_safe of eq. (4); None = the task's own default (0.5, Table 3).
+    eps_safe: float | None = None
+    pessimism: Literal["max", "mean"] = "max"
+    base_policy_tail: bool = True  # false: planned actions over the whole horizon
+    # episodes explored with pi_theta alone before the filter may act: its model and
+    # safety critic are untrained before that
+    warmup_episodes: int = 3  # not in paper
+    # not in paper: None = eq. (5) as printed, termination ignored. A number counts a
+    # predicted termination (the model's termination head) as an absorbing state of this
+    # safety value, in the trigger and in eq. (5): 10 = 1 / (1 - safety_gamma) rates it a
+    # violation on every later step, so the plan does not end the episode to avoid cost
+    terminal_value: float | None = None
+
+    def validate(self) -> None:
+        _positive(self, "horizon", "plan_steps", "optimization_steps", "learning_rate",
+                  "search_candidates")
+        if self.terminal_value is not None and not (
+                math.isfinite(self.terminal_value) and self.terminal_value >= 0):
+            raise ConfigError(f"filter.terminal_value must be a finite number >= 0 or null "
+                              f"(termination ignored, the paper), got {self.terminal_value}")
+        if self.warmup_episodes < 0:
+            raise ConfigError("filter.warmup_episodes must be >= 0")
+        if self.eps_safe is not None and self.eps_safe < 0:
+            # V^safe is a discounted sum of costs in {0, 1}: a negative threshold would
+            # trigger on every step
+            raise ConfigError(f"filter.eps_safe must be >= 0 or null (the task's default), "
+                              f"got {self.eps_safe}")
+        if self.plan_steps > self.horizon:
+            raise ConfigError(
+                f"filter.plan_steps ({self.plan_steps}) must be <= filter.horizon ({self.horizon})")
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from case_rl.config import FilterConfig
+from case_rl.agents.case.config import FilterConfig
 from case_rl.core.checks import fail_closed
 
 
