@@ -201,13 +201,14 @@ DIVERGENCE_PARTS = ("critics", "actor", "lambda")  # their order within one pair
 SAFETY_VALUE_BOUND = 100.0  # x 1 / (1 - safety_gamma), the largest true safety value
 
 
-def known_state_cost(cfg: CASEConfig):
-    """The task's I(s) for ``model.cost_source=known``, None for the learned cost head."""
+def known_state_cost(cfg: CASEConfig, spec=None):
+    """The task's I(s) for ``model.cost_source=known``, None for the learned cost head.
+    ``spec``: the task's spec as ``make_agent`` received it (looked up when not given)."""
     if cfg.model.cost_source == "learned":
         return None
     from case_rl.envs.registry import get_spec, task_names
 
-    fn = get_spec(cfg.train.task).state_cost
+    fn = (spec if spec is not None else get_spec(cfg.train.task)).state_cost
     if fn is None:
         known = [n for n in task_names() if get_spec(n).state_cost is not None]
         raise ConfigError(f"model.cost_source=known: task {cfg.train.task!r} has no known "
@@ -246,10 +247,10 @@ class CASEAgent:
     """Holds parameters, optimiser states and the PRNG key; all maths is in pure functions."""
 
     def __init__(self, cfg: CASEConfig, obs_dim: int, act_dim: int, key, eps_safe: float,
-                 cost_limit: float):
+                 cost_limit: float, spec=None):
         self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
         self.eps_safe, self.cost_limit = float(eps_safe), float(cost_limit)
-        self.cost_fn = known_state_cost(cfg)
+        self.cost_fn = known_state_cost(cfg, spec)
         keys = jax.random.split(key, 6)
         b = cfg.model.ensemble_size
         value = init_critic_ensemble(keys[2], b, obs_dim, cfg.critic)
@@ -414,4 +415,5 @@ def make_agent(cfg: CASEConfig, obs_dim: int, act_dim: int, spec) -> CASEAgent:
     task's own values."""
     eps = cfg.filter.eps_safe if cfg.filter.eps_safe is not None else spec.eps_safe
     limit = cfg.actor.cost_limit if cfg.actor.cost_limit is not None else spec.cost_limit
-    return CASEAgent(cfg, obs_dim, act_dim, jax.random.PRNGKey(cfg.train.seed), eps, limit)
+    return CASEAgent(cfg, obs_dim, act_dim, jax.random.PRNGKey(cfg.train.seed), eps, limit,
+                     spec)
