@@ -20,6 +20,14 @@ _model_train = eqx.filter_jit(model_train)
 _all_finite = eqx.filter_jit(all_finite)
 
 
+def owed_chunks(rate: float, added: int, new: int, chunk: int) -> list[int]:
+    """The whole chunks of ``chunk`` steps that ``rate`` x (env steps so far) completed
+    during the ``new`` env steps just collected (``added``: all ever collected): a budget
+    per env step, run in fixed-size jitted calls, exact over a run."""
+    due = math.floor(rate * added / chunk) - math.floor(rate * (added - new) / chunk)
+    return [chunk] * due
+
+
 def model_steps(cfg: ModelConfig, added: int, new: int) -> list[int]:
     """The model's NLL steps after an episode, as the lengths of the jitted calls that run
     them: ``[updates_per_episode]``; or, with ``updates_per_step`` r, the whole chunks of
@@ -28,9 +36,7 @@ def model_steps(cfg: ModelConfig, added: int, new: int) -> list[int]:
     ``added``: transitions ever added to the buffer, this episode's included."""
     if cfg.updates_per_step is None:
         return [cfg.updates_per_episode]
-    due = (math.floor(cfg.updates_per_step * added / MODEL_CHUNK)
-           - math.floor(cfg.updates_per_step * (added - new) / MODEL_CHUNK))
-    return [MODEL_CHUNK] * due
+    return owed_chunks(cfg.updates_per_step, added, new, MODEL_CHUNK)
 
 
 def data_scale_hint(buffer) -> str:

@@ -6,7 +6,6 @@ is a pure function in its own module (dynamics, critics, actor, safety_filter).
 
 from __future__ import annotations
 
-import math
 import time
 from typing import NamedTuple
 
@@ -42,7 +41,7 @@ from case_rl.models.dynamics import (
     predict_next_mean,
 )
 from case_rl.models.networks import apply_mlp, polyak_update
-from case_rl.models.training import data_scale_hint, train_model_phase
+from case_rl.models.training import data_scale_hint, owed_chunks, train_model_phase
 
 
 class CASEParams(eqx.Module):
@@ -405,9 +404,7 @@ def update_chunks(train, added: int, new: int) -> list[int]:
     ``added``: transitions ever added to the buffer, this episode's included."""
     if train.updates_per_step is None:
         return [train.updates_per_episode]
-    due = (math.floor(train.updates_per_step * added / UPDATE_CHUNK)
-           - math.floor(train.updates_per_step * (added - new) / UPDATE_CHUNK))
-    return [UPDATE_CHUNK] * due
+    return owed_chunks(train.updates_per_step, added, new, UPDATE_CHUNK)
 
 
 def make_agent(cfg: CASEConfig, obs_dim: int, act_dim: int, spec) -> CASEAgent:
