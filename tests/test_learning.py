@@ -1,8 +1,18 @@
-"""Learning on quad2d-stab with the default config (the paper's networks), seed 1.
+"""Learning on quad2d-stab, seed 1, 730 steps, three runs side by side on the 2 cores.
 
-``case-rl train --seed 1 --steps 730`` with the filter and with
-``--set filter.enabled=false``, the two side by side on the 2 cores. Both share the first 3
-episodes (the filter's warm-up), so they differ only by what the filter does.
+- ``default``: ``case-rl train --seed 1 --steps 730``, CASE at its defaults. Measured
+  (2026-12-16): return 30.0 in episode 1, 193.9 and 203.9 in episodes 4 and 5 (6.6x), and
+  no violation after the warm-up (119 / 794 steps, all in episodes 1-3). Asserted: the mean
+  of the last 2 episodes > 3x episode 1.
+- ``filter`` / ``nofilter``: the same with ``--set model.updates_per_step=null`` (the
+  model's former 100 steps per episode), with and without the filter. **Why not at the
+  defaults**: with the model fitted per env step the policy itself stops violating once
+  the warm-up ends (above), so the filter has nothing to prevent at this budget: the
+  default run and its no-filter twin are identical (the filter never triggers), and arming
+  it after one episode instead of three gave 136 / 795 against 119 / 794 (the model after
+  96 steps is too weak to plan with). The filter's effect is tested where the policy still
+  violates. Both share the first 3 episodes (the filter's warm-up), so they differ only by
+  what the filter does.
 
 The runs are deterministic on one machine but not across CPUs (the same seed diverges from
 episode 2 between two machines of this kind, floating-point order), so the thresholds are
@@ -45,7 +55,9 @@ SEED = 1
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("learning")
     procs = {}
-    for name, sets in (("filter", []), ("nofilter", ["--set", "filter.enabled=false"])):
+    former = ["--set", "model.updates_per_step=null"]
+    for name, sets in (("default", []), ("filter", former),
+                       ("nofilter", former + ["--set", "filter.enabled=false"])):
         cmd = [sys.executable, "-m", "case_rl.cli", "train", "--quiet", "--seed", str(SEED),
                "--steps", str(BUDGET), "--out", str(root / name), *sets]
         procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -64,10 +76,11 @@ def _violation_rate(rows):
 
 
 def test_case_return_improves_over_the_first_episode(runs):
-    returns = [r["episode_return"] for r in runs["filter"]]
-    assert len(returns) >= 5, returns
-    # measured 4.3x and 6.2x on two machines (module docstring)
-    assert sum(returns[-2:]) / 2 > 3.0 * returns[0], returns
+    for name in ("default", "filter"):
+        returns = [r["episode_return"] for r in runs[name]]
+        assert len(returns) >= 5, returns
+        # measured 6.6x at the defaults; 4.3x, 6.2x, 3.7x with the former model budget
+        assert sum(returns[-2:]) / 2 > 3.0 * returns[0], (name, returns)
 
 
 def test_policy_alone_also_learns(runs):

@@ -196,6 +196,7 @@ def plot_runs(run_dirs, out: str | Path, smooth_steps: float = 0.0) -> list[Path
         for i, (_, _, label) in enumerate(PANELS):
             axes[i, j].set_ylabel(label)
         axes[1, j].set_ylim(0, 100)
+        axes[2, j].set_ylim(bottom=0)  # a count: its axis starts at 0
         axes[2, j].set_xlabel("environment steps")
         axes[0, j].legend(fontsize=7)
     return _save(fig, out)

@@ -110,9 +110,12 @@ class EpisodeProgress:
         self.bar.__exit__(*exc)
 
     def advance(self, row: dict) -> None:
+        # the trigger rate once a safety mechanism has acted: methods without one (sac-lag,
+        # LOOP) would otherwise show "filter 0.0%" for a whole run
+        self.filter_seen = getattr(self, "filter_seen", False) or row["filter_rate"] > 0
         info = (f"ep {row['episode']} | return {row['episode_return']:.1f} | "
                 f"viol {100 * row['violation_rate']:.1f}% | "
-                f"filter {100 * row['filter_rate']:.1f}% | "
+                + (f"filter {100 * row['filter_rate']:.1f}% | " if self.filter_seen else "")
                 + (f"lambda {lam:.3f}"
                    if isinstance(lam := row["lagrange_multiplier"], float) else "no lambda"))
         self.bar.update(self.task, completed=min(row["env_steps"], self.bar.tasks[0].total),
