@@ -214,7 +214,8 @@ def test_artifact_errors_are_one_line(tiny_runs, tmp_path):
     meta = json.loads(members["meta.json"])
     meta["obs_dim"] = "abc"
     bad = _rezip({**members, "meta.json": json.dumps(meta).encode()}, tmp_path / "m.zip")
-    with pytest.raises(DeployError, match="obs_dim, act_dim, action_low, action_high must be"):
+    with pytest.raises(DeployError, match="obs_dim, act_dim, action_low, action_high .*must "
+                       "be numbers"):
         load(bad)
 
 

@@ -26,14 +26,18 @@ from gymnasium import spaces
 from case_rl.errors import EnvError, EnvTypeError, MissingCostError
 
 
-def as_number(value, what: str) -> float:
+def as_number(value, what: str, allow_bool: bool = False) -> float:
     """One real number (a Python or NumPy scalar, or a one-element array), or an EnvError
-    naming ``what``: a string, None or an array is never converted."""
+    naming ``what``: a string, None or an array is never converted; a bool only where
+    ``allow_bool`` (a cost: the indicator I(s) as True / False)."""
+    if allow_bool and isinstance(value, (bool, np.bool_)):
+        return float(value)
     if isinstance(value, (bool, np.bool_)) or not isinstance(
             value, (int, float, np.integer, np.floating, np.ndarray)):
         raise EnvError(f"{what} must be a number, got {type(value).__name__} {value!r}")
     arr = np.asarray(value)
-    if arr.size != 1 or not np.issubdtype(arr.dtype, np.number):
+    numeric = np.issubdtype(arr.dtype, np.number) or (allow_bool and arr.dtype == bool)
+    if arr.size != 1 or not numeric:
         raise EnvError(f"{what} must be one number, got an array of shape {arr.shape}")
     return float(arr.reshape(()))
 
@@ -65,7 +69,7 @@ def split_reset(out, where: str = "reset"):
 
 
 def _binary(cost, binarize: bool, where: str) -> float:
-    cost = as_number(cost, f"{where}: info['cost']")
+    cost = as_number(cost, f"{where}: info['cost']", allow_bool=True)
     if binarize:
         return float(cost > 0.0)
     if cost not in (0.0, 1.0):
@@ -278,7 +282,7 @@ class CostChecked(gym.Wrapper):
         if "cost" not in info:
             raise MissingCostError(f"{where}: the env reported no info['cost']; a constrained task "
                            "must report a cost (0.0 or 1.0) every step")
-        cost = as_number(info["cost"], f"{where}: info['cost']")
+        cost = as_number(info["cost"], f"{where}: info['cost']", allow_bool=True)
         if cost not in (0.0, 1.0):
             raise EnvError(f"{where}: info['cost'] must be 0.0 or 1.0, got {cost}")
         return cost
