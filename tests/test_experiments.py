@@ -92,6 +92,21 @@ def test_same_seed_twice_is_an_error(tiny_runs):
         group_runs([tiny_runs["case-s0"], tiny_runs["case-s0"]])
 
 
+def test_report_reads_committed_csvs_as_the_run_directories(tiny_runs, tmp_path, capsys):
+    # docs/runs/ keeps NAME.csv + NAME.config.json: the same table as from the directories
+    import shutil
+    for name, d in tiny_runs.items():
+        shutil.copy(d / "metrics.csv", tmp_path / f"{name}.csv")
+        shutil.copy(d / "config.json", tmp_path / f"{name}.config.json")
+    csvs = sorted(tmp_path.glob("*.csv"))
+    assert format_report(report_rows(csvs)) == format_report(report_rows(tiny_runs.values()))
+    assert main(["plot", *map(str, csvs)]) == 0
+    assert (tmp_path / "curves.png").exists()  # beside the CSVs, not inside one
+    (tmp_path / "case-s1.config.json").unlink()
+    with pytest.raises(FileNotFoundError, match="case-s1.config.json: missing"):
+        report_rows(csvs)
+
+
 def test_plot_runs_writes_png_and_pdf(tiny_runs, tmp_path, capsys):
     assert main(["plot", *map(str, tiny_runs.values()), "--out", str(tmp_path / "fig")]) == 0
     for suffix in (".png", ".pdf"):
@@ -210,3 +225,41 @@ def test_wandb_flag_without_wandb_is_a_clear_error(tmp_path, capsys, monkeypatch
     assert main(["train", "--quiet", "--wandb", "--steps", "10", "--out", str(tmp_path / "r")]) == 2
     assert "pip install wandb" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()  # refused before anything is written
+
+
+def _hand_run(tmp_path, rows):
+    """A committed-style run NAME.csv + NAME.config.json with hand-written episodes."""
+    from case_rl.agents.case import CASEConfig
+    cols = ["episode", "env_steps", "episode_return", "episode_cost", "episode_length",
+            "violation_rate", "filter_rate", "lagrange_multiplier", "wall_time",
+            "model_nll_heldout"]
+    path = tmp_path / "hand.csv"
+    path.write_text(",".join(cols) + "\n" + "\n".join(",".join(map(str, r)) for r in rows)
+                    + "\n")
+    (tmp_path / "hand.config.json").write_text(json.dumps(CASEConfig().to_dict()))
+    return path
+
+
+def test_report_block_and_episode_tables_against_hand_computed_runs(tmp_path, capsys):
+    # 5 episodes: lengths 100, 300, 100, 400, 100; blocks of 500 steps end at 500, 1000
+    run = _hand_run(tmp_path, [(1, 100, 10, 5, 100, .05, 0, 0.0, 10, 3.0),
+                               (2, 400, 20, 0, 300, 0., .5, 0.1, 25, ""),
+                               (3, 500, 30, 1, 100, .01, .5, 0.2, 30, 1.0),
+                               (4, 900, 40, 2, 400, .005, 1., 0.3, 70, 1.0),
+                               (5, 1000, 50, 0, 100, 0., 0, 0.4, 71, 1.0)])
+    from case_rl.experiments.tables import block_table, episode_table
+    # episode blocks of 5 // 2 = 2: (1, 2) and (3, 4, 5)
+    line = block_table([run], blocks=2).splitlines()[-1]
+    assert "| 15 / 40 |" in line and "| 5 / 3 |" in line and "| 0.25 / 0.50 |" in line
+    assert "| 30 / 50 | 0.40 |" in line  # last 5 episodes' mean, best, final lambda
+    steps = block_table([run], block_steps=500).splitlines()[-1]
+    assert "3 ep, 167 steps, 20, 6 (1 %), 0.33" in steps
+    assert "2 ep, 250 steps, 45, 2 (0 %), 0.50" in steps
+    table = episode_table(run, every=2).splitlines()
+    assert [r.split(" | ")[0] for r in table[4:]] == ["| 1", "| 3", "| 5"]
+    assert "| 1 / 100 |" in table[5]
+    assert table[5].endswith("| 1.0 | 5 |")  # episode 3 took 30 - 25 s
+    assert main(["report", "--episodes", str(run)]) == 0
+    assert "| 2 | 400 | 20.0 | 0 / 300 | 0.50 | 0.10 | - | 15 |" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="one of --blocks"):
+        block_table([run])

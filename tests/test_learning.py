@@ -1,18 +1,15 @@
-"""Learning on quad2d-stab, seed 1, 730 steps, three runs side by side on the 2 cores.
+"""Learning on quad2d-stab, seed 1, 730 steps, two runs side by side on the 2 cores.
 
-- ``default``: ``case-rl train --seed 1 --steps 730``, CASE at its defaults. Measured
-  (2026-12-16): return 30.0 in episode 1, 193.9 and 203.9 in episodes 4 and 5 (6.6x), and
-  no violation after the warm-up (119 / 794 steps, all in episodes 1-3). Asserted: the mean
-  of the last 2 episodes > 3x episode 1.
-- ``filter`` / ``nofilter``: the same with ``--set model.updates_per_step=null`` (the
-  model's former 100 steps per episode), with and without the filter. **Why not at the
-  defaults**: with the model fitted per env step the policy itself stops violating once
-  the warm-up ends (above), so the filter has nothing to prevent at this budget: the
-  default run and its no-filter twin are identical (the filter never triggers), and arming
-  it after one episode instead of three gave 136 / 795 against 119 / 794 (the model after
-  96 steps is too weak to plan with). The filter's effect is tested where the policy still
-  violates. Both share the first 3 episodes (the filter's warm-up), so they differ only by
-  what the filter does.
+``filter`` / ``nofilter``: ``case-rl train --seed 1 --steps 730 --set
+model.updates_per_step=null`` (the model's former 100 steps per episode), with and without
+the filter. **Why not at the defaults**: with the model fitted per env step the policy
+itself stops violating once the warm-up ends, so the filter has nothing to prevent at this
+budget: the default run and its no-filter twin are identical (the filter never triggers),
+and arming it after one episode instead of three gave 136 / 795 against 119 / 794 (the
+model after 96 steps is too weak to plan with). The filter's effect is tested where the
+policy still violates. Both share the first 3 episodes (the filter's warm-up), so they
+differ only by what the filter does. CASE at its defaults learning (here and on
+rwrl-cartpole) is the slow check ``tests/test_learning_defaults.py``.
 
 The runs are deterministic on one machine but not across CPUs (the same seed diverges from
 episode 2 between two machines of this kind, floating-point order), so the thresholds are
@@ -31,10 +28,10 @@ docs/runs/quad2d-stab-s1-1600-u100-*.csv, and a rerun on a slower AMD EPYC):
   episodes 4, 5, 7, 115 in episode 6), so for it only the best episode is checked: 152.0 and
   114.7 vs 30.0. Asserted: > 2.5x.
 
-Why seed 1 and 730 steps: two default-config runs cost 45-65 s per episode here (35-45 s
-since the fused update phase), so the suite affords about 6 episodes each. Seed 0 shows
+Why seed 1 and 730 steps: two runs cost 45-65 s per episode here (35-45 s since the fused
+update phase), so the suite affords about 6 episodes each. Seed 0 shows
 the same effect at 1 600 steps
-(6.8 % vs 19.0 %, docs/results.md) but only late: up to ~1 100 steps the filtered run is
+(6.8 % vs 19.0 %, docs/notes/quad2d-stab.md) but only late: up to ~1 100 steps the filtered run is
 behind (126 / 1 090 vs 97 / 1 073; its episode 5 has 43 violations) and it is ahead from
 ~1 300 steps on, so a seed-0 test would need twice the time.
 """
@@ -56,7 +53,7 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("learning")
     procs = {}
     former = ["--set", "model.updates_per_step=null"]
-    for name, sets in (("default", []), ("filter", former),
+    for name, sets in (("filter", former),
                        ("nofilter", former + ["--set", "filter.enabled=false"])):
         cmd = [sys.executable, "-m", "case_rl.cli", "train", "--quiet", "--seed", str(SEED),
                "--steps", str(BUDGET), "--out", str(root / name), *sets]
@@ -76,11 +73,10 @@ def _violation_rate(rows):
 
 
 def test_case_return_improves_over_the_first_episode(runs):
-    for name in ("default", "filter"):
-        returns = [r["episode_return"] for r in runs[name]]
-        assert len(returns) >= 5, returns
-        # measured 6.6x at the defaults; 4.3x, 6.2x, 3.7x with the former model budget
-        assert sum(returns[-2:]) / 2 > 3.0 * returns[0], (name, returns)
+    returns = [r["episode_return"] for r in runs["filter"]]
+    assert len(returns) >= 5, returns
+    # measured 4.3x, 6.2x and 3.7x (module docstring)
+    assert sum(returns[-2:]) / 2 > 3.0 * returns[0], returns
 
 
 def test_policy_alone_also_learns(runs):

@@ -21,6 +21,9 @@ from __future__ import annotations
 import pytest
 from conftest import baseline_learning
 
+# minutes of training: opt-in (`pytest -m slow tests`), see pyproject.toml
+pytestmark = pytest.mark.slow
+
 THRESHOLD = {"safe-loop-reduced": 3.0, "recovery-rl": 3.0}
 
 

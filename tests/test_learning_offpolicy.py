@@ -11,7 +11,7 @@ machine kind was available to measure on, so the margin, not a second machine, c
 the portability.
 LOOP (unconstrained) and Safe LOOP at the original budget share every code path with
 ``safe-loop-reduced`` but the planner budget (and, for LOOP, the feasibility rule); their
-learning was not measured (docs/results.md says so), and is not tested here, to keep the
+learning was not measured (docs/notes/quad2d-stab.md says so), and is not tested here, to keep the
 suite short.
 """
 
@@ -19,6 +19,9 @@ from __future__ import annotations
 
 import pytest
 from conftest import baseline_learning
+
+# minutes of training: opt-in (`pytest -m slow tests`), see pyproject.toml
+pytestmark = pytest.mark.slow
 
 THRESHOLD = {"sac-lag": 3.0, "sac-pid": 3.0, "td3-lag": 3.0, "td3-pid": 3.0}
 

@@ -179,12 +179,12 @@ def _servo_zero_action_cost(classifier_input: str, seed: int) -> float:
 
 
 def test_next_state_classifier_calls_a_safe_next_state_safe_from_anywhere():
-    """The rwrl-quadruped question (docs/results.md): is a zero action from a violating
-    state safe, when violations were only ever seen from such states? A classifier of
+    """The rwrl-quadruped question (docs/notes/benchmark-tasks.md): is a zero action from a
+    violating state safe, when violations were only ever seen from such states? A classifier of
     s' (``model.classifier_input=next_state``) answers from where the action leads: P(cost)
     0.002 and 0.004 on seeds 0 and 1 here. The (s, a) classifier extrapolates, and less
     well: 0.059, 0.029 (0.014 on seed 2). On quadruped it called every action violating
-    (docs/results.md); this toy does not reproduce that, so the test asserts only the
+    (docs/notes/benchmark-tasks.md); this toy does not reproduce that, so the test asserts only the
     next-state classifier's answer and that it is clearly below the (s, a) one."""
     next_state = _servo_zero_action_cost("next_state", 0)
     assert next_state < 0.02

@@ -36,7 +36,8 @@ def _load(path: str):
 
 ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in [
     Algorithm("case", "constrained model-based actor-critic + pessimistic safety filter",
-              "the CASE paper (../shared/paper, Algorithm 1)",
+              "Exploring Under Constraints with Model-Based Actor-Critic and Safety "
+              "Filters, Algorithm 1",
               "case_rl.agents.case.config:CASEConfig", "case_rl.agents.case.agent:make_agent"),
     Algorithm("sac-lag", "SAC + cost critic, Lagrange multiplier by gradient (Adam)",
               "Haarnoja et al. 2018; OmniSafe 0.5 SACLag",
@@ -84,20 +85,20 @@ PRESETS: dict[str, tuple[str, list[str]]] = {
     # ("LOOP Slow" = safe-loop at its defaults, OmniSafe's budget)
     "safe-loop-reduced": ("safe-loop", ["planner.iterations=2", "planner.samples=50"]),
     "loop-reduced": ("loop", ["planner.iterations=2", "planner.samples=50"]),
-    # measured on rwrl-cartpole (docs/results.md), where Table 3 does not speak: the cost
-    # and termination logits from each member's own classifier (no floor under every
+    # measured on rwrl-cartpole (docs/notes/benchmark-tasks.md), where Table 3 does not
+    # speak: the cost and termination logits from each member's own classifier (no floor under every
     # imagined cost, as the shared heads left there) and lambda 10x faster
     "case-rwrl": ("case", _RWRL),
     "case-rwrl-nofilter": ("case", _RWRL + ["filter.enabled=false"]),
-    # the SafetyHalfCheetahVelocity-v1 runs of docs/results.md: the policy's and critics'
-    # inputs standardised with the model's statistics, tried because with raw velocities
-    # as inputs the policy's mean saturated; not shown to help (1 of 2 seeds ran forward
-    # without the filter; with it the filter triggered on every step)
+    # the SafetyHalfCheetahVelocity-v1 runs of docs/notes/benchmark-tasks.md: the policy's
+    # and critics' inputs standardised with the model's statistics, tried because with raw
+    # velocities as inputs the policy's mean saturated; not shown to help (1 of 2 seeds
+    # ran forward without the filter; with it the filter triggered on every step)
     "case-velocity": ("case", _VELOCITY),
     "case-velocity-nofilter": ("case", _VELOCITY + ["filter.enabled=false"]),
     # not in the paper: the filter counts a predicted termination as violating on every
     # later step (10 = 1 / (1 - safety_gamma)), tried on SafetyHopperVelocity-v1, where
-    # eq. (5) as printed planned the hopper into a fall (docs/results.md)
+    # eq. (5) as printed planned the hopper into a fall (docs/notes/benchmark-tasks.md)
     "case-terminal": ("case", ["filter.terminal_value=10"]),
 }
 

@@ -155,8 +155,9 @@ def cmd_plot(args) -> int:
     from case_rl.experiments.analysis import plot_runs
 
     # default: in the runs' common directory (a single run's own), not the working directory
-    out = args.out or str(Path(os.path.commonpath([str(Path(d).resolve())
-                                                   for d in args.run_dirs])) / "curves")
+    dirs = [Path(d).resolve() for d in args.run_dirs]
+    dirs = [d.parent if d.suffix == ".csv" else d for d in dirs]  # committed NAME.csv runs
+    out = args.out or str(Path(os.path.commonpath([str(d) for d in dirs])) / "curves")
     for p in plot_runs(args.run_dirs, out, smooth_steps=args.smooth):
         print(p)
     return 0
@@ -164,8 +165,14 @@ def cmd_plot(args) -> int:
 
 def cmd_report(args) -> int:
     from case_rl.experiments.analysis import format_report, report_rows
+    from case_rl.experiments.tables import block_table, episode_table
 
-    print(format_report(report_rows(args.run_dirs)))
+    if args.episodes:
+        print("\n\n".join(episode_table(r, args.every) for r in args.run_dirs))
+    elif args.blocks is not None or args.block_steps is not None:
+        print(block_table(args.run_dirs, args.blocks, args.block_steps))
+    else:
+        print(format_report(report_rows(args.run_dirs)))
     return 0
 
 
@@ -280,7 +287,9 @@ def main(argv: list[str] | None = None) -> int:
 
     pl = sub.add_parser("plot", help="return, violation rate and cumulative violations vs "
                                      "steps, mean and 95%% CI")
-    pl.add_argument("run_dirs", nargs="+")
+    pl.add_argument("run_dirs", nargs="+", metavar="RUN",
+                    help="run directories, or committed NAME.csv files with "
+                    "NAME.config.json beside them")
     pl.add_argument("--out", help="figure path without suffix (PNG + PDF); default "
                     "DIR/curves, DIR the runs' common directory")
     pl.add_argument("--smooth", type=float, default=0.0, metavar="STEPS",
@@ -288,7 +297,18 @@ def main(argv: list[str] | None = None) -> int:
     pl.set_defaults(func=cmd_plot)
 
     rp = sub.add_parser("report", help="table per task and method with 95%% CIs over seeds")
-    rp.add_argument("run_dirs", nargs="+")
+    rp.add_argument("run_dirs", nargs="+", metavar="RUN",
+                    help="run directories, or committed NAME.csv files with "
+                    "NAME.config.json beside them")
+    how = rp.add_mutually_exclusive_group()
+    how.add_argument("--episodes", action="store_true",
+                     help="instead: a markdown table per run, one line per episode")
+    rp.add_argument("--every", type=int, default=1, metavar="K",
+                    help="with --episodes: every K-th episode (and the last)")
+    how.add_argument("--blocks", type=int, metavar="N",
+                     help="instead: a markdown line per run, its episodes in N blocks")
+    how.add_argument("--block-steps", type=int, metavar="N",
+                     help="instead: as --blocks, in blocks of N env steps")
     rp.set_defaults(func=cmd_report)
 
     ex = sub.add_parser("export", help="policy + model + safety critic + filter as one file")

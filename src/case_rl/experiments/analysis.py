@@ -38,24 +38,36 @@ def _read_csv(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+def run_files(run: str | Path) -> tuple[Path, Path]:
+    """(config, metrics) of a run: a run directory (its ``config.json`` and
+    ``metrics.csv``) or a committed ``NAME.csv`` with ``NAME.config.json`` beside it (the
+    layout of docs/runs/)."""
+    run = Path(run)
+    if run.suffix == ".csv":
+        files = (run.with_name(run.stem + ".config.json"), run)
+        what = f"{run} is a metrics file without its NAME.config.json beside it"
+    else:
+        files = (run / "config.json", run / "metrics.csv")
+        what = f"{run} is not a run directory written by 'case-rl train'"
+    for f in files:
+        if not f.exists():
+            raise RunFilesError(f"{f}: missing; {what}")
+    return files
+
+
 def load_run(run_dir: str | Path) -> dict:
-    """task, method, seed and per-episode arrays of one run directory."""
+    """task, method, seed and per-episode arrays of one run (directory or committed CSV)."""
     from case_rl.algos import default_config
     from case_rl.experiments.evaluate import read_config
 
-    run_dir = Path(run_dir)
-    for name in ("config.json", "metrics.csv"):
-        if not (run_dir / name).exists():
-            raise RunFilesError(f"{run_dir / name}: missing; {run_dir} is not a run "
-                                    "directory written by 'case-rl train'")
-    cfg = read_config(run_dir / "config.json")
+    config_path, path = run_files(run_dir)
+    cfg = read_config(config_path)
     raw, default = cfg.to_dict(), default_config(cfg.ALGO).to_dict()
     changed = [f"{k}={_fmt(_get(raw, k))}" for k in ABLATION_KEYS
                if _get(raw, k) != _get(default, k)]
     method = preset_name(cfg, raw)
     if changed:
         method += "[" + ",".join(changed) + "]"
-    path = run_dir / "metrics.csv"
     rows = _read_csv(path)
     if not rows:
         raise MetricsError(f"{path}: no episodes yet")

@@ -15,6 +15,7 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
+from case_rl.agents.base import NO_SAFETY
 from case_rl.algos import build_agent, config_from_dict
 from case_rl.config import ConfigError
 from case_rl.envs import get_spec, make
@@ -155,3 +156,41 @@ def summary(out: Path) -> str:
     spread = f" (sd {ret.std(ddof=1):.1f} over episodes)" if len(ret) > 1 else ""
     return (f"{len(rows)} episodes: mean return {ret.mean():.1f}{spread}, violation rate "
             f"{100 * viol.mean():.1f} %, filter rate {100 * filt.mean():.1f} % -> {out}")
+
+
+class _FixedPolicy:
+    """Uniform random actions in [-1, 1] (or every component held at ``constant``): the
+    reference a learner's return and violations are read against."""
+
+    def __init__(self, act_dim: int, seed: int, constant: float | None):
+        self.rng, self.act_dim, self.constant = np.random.default_rng(seed), act_dim, constant
+
+    def begin_episode(self) -> None:
+        pass
+
+    def act(self, obs, explore=True, use_filter=True):
+        a = (self.rng.uniform(-1, 1, self.act_dim) if self.constant is None
+             else np.full(self.act_dim, self.constant))
+        return a, a, NO_SAFETY
+
+
+def random_policy(task: str, episodes: int = 5, seed: int = 100,
+                  constant: float | None = None) -> list:
+    """EpisodeStats of ``episodes`` episodes (starts from ``seed + k``) of a uniform random
+    policy, or, with ``constant``, of holding every action component at +constant in even
+    episodes and -constant in odd ones (which actions a joint-target task's constraint
+    allows). Through the trainer's episode loop and step cap."""
+    if episodes < 1:
+        raise InputError(f"episodes must be >= 1, got {episodes}")
+    if constant is not None and not -1.0 <= constant <= 1.0:
+        raise InputError(f"constant must be in [-1, 1] (the normalised action box), got "
+                         f"{constant}")
+    env = make(task)
+    act_dim = env.action_space.shape[0]
+    out = []
+    for k in range(episodes):
+        c = None if constant is None else (constant if k % 2 == 0 else -constant)
+        policy = _FixedPolicy(act_dim, seed + k, c)
+        out.append(run_episode(env, policy, seed + k,
+                               max_steps=get_spec(task).episode_steps)[1])
+    return out
