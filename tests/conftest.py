@@ -1,6 +1,7 @@
 """Shared test fixtures: tiny networks so that real training runs take seconds."""
 
 import os
+import sys
 from pathlib import Path
 
 # Before JAX is imported (here, in the xdist workers and in the `case-rl` subprocesses the
@@ -11,6 +12,14 @@ from pathlib import Path
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+# Most tests run tiny networks for a few steps, so compilation dominates them: XLA's backend
+# optimisation level 0 compiles faster (test_update_phase.py + test_divergence.py with a
+# cold cache, one process: 240 s -> 161 s). The learning runs, execution-bound at full size
+# and with thresholds measured at the default level, go without it: test_learning.py
+# drops it from its subprocesses' environment, and `pytest -m slow` does not set it.
+FAST_COMPILE = "--xla_backend_optimization_level=0"
+if "slow" not in sys.argv:
+    os.environ.setdefault("XLA_FLAGS", FAST_COMPILE)
 
 import pytest  # noqa: E402
 
@@ -22,6 +31,40 @@ TINY = ["model.ensemble_size=2", "model.hidden_units=16", "model.hidden_layers=2
         "model.updates_per_episode=5", "critic.hidden_units=16", "actor.hidden_units=16",
         "critic.batch_size=8", "actor.batch_size=8", "train.updates_per_episode=2",
         "filter.optimization_steps=3", "train.checkpoint_every=1"]
+
+
+# What makes any registered algorithm's run take seconds: each key is set where the
+# algorithm's config has it, so a newly registered algorithm gets tiny networks without a
+# line here (its own size keys, if it adds any, are the only thing to add).
+TINY_SIZES = {
+    "critic.hidden_units": 16, "actor.hidden_units": 16, "critic.batch_size": 16,
+    "actor.batch_size": 8, "train.start_learning_steps": 60, "train.checkpoint_every": 1,
+    "model.hidden_units": 16, "model.hidden_layers": 2, "model.ensemble_size": 2,
+    "model.updates_per_episode": 5, "planner.samples": 16, "planner.min_feasible": 4,
+    "recovery.samples": 16, "recovery.elites": 4, "recovery.warmup_episodes": 1,
+}
+
+
+def tiny_overrides(algo: str) -> list[str]:
+    """``--set`` overrides shrinking ``algo``'s networks and budgets (CASE: ``TINY``)."""
+    from case_rl.algos import default_config
+
+    if algo == "case":
+        return list(TINY)
+    raw = default_config(algo).to_dict()
+    return [f"{k}={v}" for k, v in TINY_SIZES.items()
+            if k.split(".")[1] in raw.get(k.split(".")[0], {})]
+
+
+def one_algorithm_per_agent() -> list[str]:
+    """The first registered algorithm of each agent implementation (presets and variants
+    that share an agent, e.g. sac-lag / sac-pid, share its code paths)."""
+    from case_rl.algos import ALGORITHMS
+
+    seen: dict[str, str] = {}
+    for name, a in ALGORITHMS.items():
+        seen.setdefault(a.agent, name)
+    return list(seen.values())
 
 
 def tiny_run(out, steps: int = 150, seed: int = 0, extra=()):

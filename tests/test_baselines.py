@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import one_algorithm_per_agent, tiny_overrides
 
 from case_rl.algos import ALGORITHMS, default_config
 from case_rl.config import ConfigError
@@ -135,7 +136,8 @@ def test_lagrange_multiplier_responds_to_a_step_in_cost():
 
 
 def test_pid_multiplier_responds_to_a_step_in_cost():
-    g = PIDGains(kp=0.5, ki=0.1, kd=2.0, ema_p=0.5, ema_d=0.5, sum_norm=True)
+    g = PIDGains(kp=0.5, ki=0.1, kd=2.0, ema_p=0.5, ema_d=0.5, sum_norm=True, diff_norm=False,
+                 penalty_max=100.0)
     s = pid_init(0.0, delay=2)
     s = pid_step(s, mean_ep_cost=3.0, cost_limit=1.0, g=g)  # error 2
     # I = 0.1 * 2 = 0.2; P = EMA(e) = 0.5 * 0 + 0.5 * 2 = 1; cost_d = 1.5, D = 1.5 - 0
@@ -153,7 +155,8 @@ def test_pid_multiplier_responds_to_a_step_in_cost():
 
 
 def test_pid_penalty_max_applies_only_without_normalisation():
-    big = PIDGains(kp=100.0, ki=0.0, kd=0.0, ema_p=0.0, sum_norm=False, penalty_max=3.0)
+    big = PIDGains(kp=100.0, ki=0.0, kd=0.0, ema_p=0.0, ema_d=0.95, sum_norm=False,
+                   diff_norm=False, penalty_max=3.0)
     s = pid_step(pid_init(0.0, 3), 10.0, 0.0, big)
     assert float(s.multiplier) == 3.0
     s = pid_step(pid_init(0.0, 3), 10.0, 0.0, big._replace(sum_norm=True))
@@ -327,25 +330,23 @@ def test_trainer_runs_and_resumes_model_based_baselines_bit_exactly(tmp_path, al
         assert float(a[-1]["filter_rate"]) == 1.0
 
 
-TINY_BY_ALGO = {
-    "sac-lag": TINY_OFF, "td3-pid": TINY_OFF,
-    "safe-loop": TINY_OFF + MODEL_BASED_TINY + ["planner.samples=16", "planner.min_feasible=4"],
-    "recovery-rl": TINY_OFF + MODEL_BASED_TINY + ["recovery.samples=16", "recovery.elites=4",
-                                                  "recovery.warmup_episodes=1"],
-}
+# one algorithm per agent implementation, CASE's tested in test_experiments: a newly
+# registered algorithm joins by registration
+EVERY_AGENT = [a for a in one_algorithm_per_agent() if a != "case"]
 
 
 @pytest.fixture(scope="module")
 def baseline_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("baseline-runs")
     out = {}
-    for algo, sets in TINY_BY_ALGO.items():
-        cfg = default_config(algo).with_overrides(sets + ["train.total_steps=150"])
+    for algo in EVERY_AGENT:
+        cfg = default_config(algo).with_overrides(tiny_overrides(algo)
+                                                  + ["train.total_steps=150"])
         out[algo] = Trainer(cfg, root / algo, show_progress=False, tensorboard=False).train()
     return out
 
 
-@pytest.mark.parametrize("algo", list(TINY_BY_ALGO))
+@pytest.mark.parametrize("algo", EVERY_AGENT)
 def test_eval_export_and_deploy_work_on_every_algorithm(baseline_runs, tmp_path, algo):
     from case_rl import deploy
     from case_rl.experiments.evaluate import evaluate, summary
@@ -368,7 +369,7 @@ def test_report_names_each_algorithm(baseline_runs):
 
     rows = report_rows([str(d) for d in baseline_runs.values()])
     methods = {r["method"] for r in rows}
-    assert methods == set(TINY_BY_ALGO), methods
+    assert methods == set(EVERY_AGENT), methods
     assert "recovery-rl" in format_report(rows)
 
 

@@ -263,3 +263,17 @@ def test_report_block_and_episode_tables_against_hand_computed_runs(tmp_path, ca
     assert "| 2 | 400 | 20.0 | 0 / 300 | 0.50 | 0.10 | - | 15 |" in capsys.readouterr().out
     with pytest.raises(ValueError, match="one of --blocks"):
         block_table([run])
+
+
+def test_an_agents_own_metric_columns_reach_metrics_csv(tiny_runs):
+    # CASE declares eq. (3)'s objective, its reward part and the entropy as its own columns:
+    # after the shared ones, finite in every row (an update follows every episode)
+    from case_rl.agents.case.agent import CASEAgent
+    from case_rl.training.trainer import METRIC_COLUMNS
+
+    with (tiny_runs["case-s0"] / "metrics.csv").open() as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+    assert reader.fieldnames == METRIC_COLUMNS + list(CASEAgent.metric_columns)
+    for r in rows:
+        assert all(np.isfinite(float(r[c])) for c in CASEAgent.metric_columns), r

@@ -37,15 +37,20 @@ behind (126 / 1 090 vs 97 / 1 073; its episode 5 has 43 violations) and it is ah
 """
 
 import csv
+import os
 import subprocess
 import sys
 
 import pytest
+from conftest import FAST_COMPILE
 
 from case_rl.agents.case import CASEConfig
 
 BUDGET = 730
 SEED = 1
+# the default XLA optimisation: the thresholds were measured with it (conftest.py)
+LEARNING_ENV = {**os.environ,
+                "XLA_FLAGS": os.environ.get("XLA_FLAGS", "").replace(FAST_COMPILE, "").strip()}
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +63,7 @@ def runs(tmp_path_factory):
         cmd = [sys.executable, "-m", "case_rl.cli", "train", "--quiet", "--seed", str(SEED),
                "--steps", str(BUDGET), "--out", str(root / name), *sets]
         procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                       text=True)
+                                       text=True, env=LEARNING_ENV)
     out = {}
     for name, proc in procs.items():
         log, _ = proc.communicate(timeout=1800)

@@ -38,6 +38,8 @@ class Agent(Protocol):
     key: Any
     # Poisson(1) bootstrap weights the replay buffer draws per transition (1 if unused)
     buffer_members: int
+    # optional: metrics.csv columns of this agent's own, after the shared ones (the trainer
+    # reads ``metric_columns`` if the agent has it; ``update`` returns their values)
 
     def act(self, obs: np.ndarray, explore: bool = True, use_filter: bool = True
             ) -> tuple[np.ndarray, np.ndarray, ActInfo]:
@@ -46,7 +48,8 @@ class Agent(Protocol):
 
     def update(self, buffer, fresh: dict | None = None) -> dict[str, float]:
         """Learn after an episode from the replay buffer; ``fresh`` is that episode.
-        Returns metrics named as ``metrics.csv``'s columns (others are logged to TB)."""
+        Returns metrics: the shared ``metrics.csv`` columns it measures, its own
+        ``metric_columns``, and anything else numeric (TensorBoard / W&B only)."""
 
     def safety_active(self, episode: int) -> bool:
         """Whether the safety mechanism may act in exploration episode ``episode``."""

@@ -14,6 +14,29 @@ Activation = Literal["relu", "softsign", "tanh", "silu"]
 
 
 @dataclass(frozen=True)
+class SACActorConfig:
+    """Squashed-Gaussian actor, [256, 256] ReLU, fixed entropy temperature (SAC-Lag/PID and
+    the SAC inside LOOP and Recovery RL)."""
+
+    _SECTION: ClassVar[str] = "actor"
+    hidden_layers: int = 2
+    hidden_units: int = 256
+    activation: Activation = "relu"
+    learning_rate: float = 3e-4  # SACPID.yaml: 1e-4 (SACPIDConfig)
+    alpha: float = 0.2  # entropy temperature (OmniSafe: auto_alpha off)
+    min_log_std: float = -20.0
+    max_log_std: float = 2.0
+    normalize_inputs: bool = False  # OmniSafe: obs_normalize off
+
+    def validate(self) -> None:
+        _positive(self, "hidden_layers", "hidden_units", "learning_rate")
+        if self.alpha < 0:
+            raise ConfigError("actor.alpha must be >= 0")
+        if not self.min_log_std < self.max_log_std:
+            raise ConfigError("actor.min_log_std must be < actor.max_log_std")
+
+
+@dataclass(frozen=True)
 class QCriticConfig:
     """Clipped double-Q reward critics and a cost critic, [256, 256] ReLU."""
 

@@ -58,14 +58,16 @@ def pid_init(init: float, delay: int) -> PIDState:
 
 
 class PIDGains(NamedTuple):
-    kp: float = 1e-6
-    ki: float = 1e-7
-    kd: float = 1e-7
-    ema_p: float = 0.95  # EMA coefficient of the proportional term
-    ema_d: float = 0.95  # EMA coefficient of the cost the derivative is taken of
-    sum_norm: bool = True
-    diff_norm: bool = False
-    penalty_max: float = 100.0
+    """The PID update's constants; their defaults are ``PIDConfig``'s (OmniSafe's)."""
+
+    kp: float
+    ki: float
+    kd: float
+    ema_p: float  # EMA coefficient of the proportional term
+    ema_d: float  # EMA coefficient of the cost the derivative is taken of
+    sum_norm: bool
+    diff_norm: bool
+    penalty_max: float
 
 
 def pid_step(state: PIDState, mean_ep_cost, cost_limit: float, g: PIDGains) -> PIDState:

@@ -32,6 +32,15 @@ def bellman_target(reward, terminated, gamma: float, next_value) -> jnp.ndarray:
     return reward + gamma * (1.0 - terminated) * next_value
 
 
+def cost_critic_target(params, batch, cfg, mean_action) -> jnp.ndarray:
+    """The Lagrangian baselines' cost critic target, SAC and TD3 alike: c + gamma (1 - d)
+    Q_c'(s', mu(s')), the target cost critic at the policy's mean next action (OmniSafe's
+    ``_update_cost_critic``). ``mean_action(actor, obs, cfg)`` is the algorithm's own."""
+    next_a = mean_action(params.actor, batch["next_obs"], cfg)
+    next_c = q_values(params.qc_target, batch["next_obs"], next_a)[0]
+    return bellman_target(batch["cost"], batch["terminated"], cfg.critic.gamma, next_c)
+
+
 def q_regression_loss(q, obs, act, target) -> jnp.ndarray:
     """Sum over members of the mean squared error to one shared target (OmniSafe's
     ``mse(q1, y) + mse(q2, y)``)."""

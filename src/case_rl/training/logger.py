@@ -36,7 +36,8 @@ class RunLogger:
                 rows = [_upgrade(r) for r in csv.DictReader(f)
                         if int(r["episode"]) <= resume_rows]
         self._file = path.open("w", newline="")
-        self._csv = csv.DictWriter(self._file, fieldnames=columns)
+        # a resumed run's rows may hold columns of an older version: they are dropped
+        self._csv = csv.DictWriter(self._file, fieldnames=columns, extrasaction="ignore")
         self._csv.writeheader()
         for r in rows:
             self._csv.writerow(r)

@@ -206,7 +206,7 @@ class Trainer:
                     "or pass --overwrite to replace it")
             clear_run(self.out_dir)
         write_spaces(self.out_dir, self.env, self.spec)
-        logger = RunLogger(self.out_dir, METRIC_COLUMNS, self.cfg, self.tensorboard,
+        logger = RunLogger(self.out_dir, self.columns, self.cfg, self.tensorboard,
                            resume_rows=self.episode, wandb=self.wandb,
                            resume_step=self.env_steps if resume else None)
         progress = logger.progress(self.cfg.train.total_steps, self.env_steps,
@@ -275,7 +275,16 @@ class Trainer:
             "time_acting": stats.time_acting, "filter_latency_ms": stats.filter_latency_ms,
             "rss_mb": resident_mb(),
         }
-        for k in METRIC_COLUMNS:
+        for k in self.columns:
             if k not in row:
                 row[k] = upd.get(k, float("nan"))
+        # the agent's other metrics reach TensorBoard / W&B, not the CSV
+        row.update({k: v for k, v in upd.items() if k not in row})
         return row
+
+    @property
+    def columns(self) -> list[str]:
+        """metrics.csv's columns: the shared ones (every method, comparable), then the
+        agent's own ``metric_columns``."""
+        own = getattr(self.agent, "metric_columns", ())
+        return METRIC_COLUMNS + [c for c in own if c not in METRIC_COLUMNS]

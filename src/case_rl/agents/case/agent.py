@@ -245,6 +245,10 @@ def check_finite(info: dict, lagrange: float, n_pairs: int, cfg: CASEConfig,
 class CASEAgent:
     """Holds parameters, optimiser states and the PRNG key; all maths is in pure functions."""
 
+    # eq. (3)'s objective, its reward part (the tail's mean return) and the policy's
+    # entropy, from the last update pair of the episode
+    metric_columns = ("objective", "reward_return", "entropy")
+
     def __init__(self, cfg: CASEConfig, obs_dim: int, act_dim: int, key, eps_safe: float,
                  cost_limit: float, spec=None):
         self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim

@@ -114,11 +114,15 @@ class ActorConfig:
     grad_clip: float = 100.0  # not in paper
     min_log_std: float = -5.0  # not in paper
     max_log_std: float = 1.0  # not in paper
+    # lambda's step size, plain SGD on eq. (3)'s constraint (Table 3); the baselines' key is
+    # lagrange.learning_rate, Adam (OmniSafe): different rules, hence different names
     lagrange_lr: float = 3e-4
     lagrange_init: float = 0.0  # not in paper
     # not in paper: a multiplier above this stops the run as diverged (docs/configuration.md)
     max_lagrange: float = 1000.0
-    # l of eq. (1); None = the task's own default (envs registry).
+    # l of eq. (1), in units of the gamma_safe-discounted cost (0.1 at gamma_safe 0.9: a
+    # steady ~1 % violation rate); None = the task's own default (envs registry). The
+    # baselines' lagrange.cost_limit is in violations per 1 000 env steps (OmniSafe's)
     cost_limit: float | None = None
     normalize_inputs: bool = False  # not in paper: standardise states with the model's stats
 

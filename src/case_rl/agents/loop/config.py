@@ -6,8 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
-from case_rl.agents.offpolicy_config import OffPolicyTrainConfig, QCriticConfig
-from case_rl.agents.sac_lag.config import SACActorConfig
+from case_rl.agents.offpolicy_config import OffPolicyTrainConfig, QCriticConfig, SACActorConfig
 from case_rl.config import Config, ConfigError, ModelConfig, _positive
 
 

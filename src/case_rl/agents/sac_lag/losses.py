@@ -7,13 +7,20 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from case_rl.core.policy import init_policy, policy_mean_action, policy_sample
-from case_rl.core.q_critics import bellman_target, clipped_double_q, q_values
+from case_rl.core.q_critics import (
+    bellman_target,
+    clipped_double_q,
+    cost_critic_target,
+    q_values,
+)
 from case_rl.models.dynamics import identity_stats
 
 
@@ -50,10 +57,7 @@ def reward_target(params, batch, key, cfg):
     return bellman_target(batch["reward"], batch["terminated"], cfg.critic.gamma, soft_v)
 
 
-def cost_target(params, batch, cfg):
-    next_a = mean_action(params.actor, batch["next_obs"], cfg)
-    next_c = q_values(params.qc_target, batch["next_obs"], next_a)[0]
-    return bellman_target(batch["cost"], batch["terminated"], cfg.critic.gamma, next_c)
+cost_target = partial(cost_critic_target, mean_action=mean_action)
 
 
 def actor_loss(actor, params, obs, lam, key, cfg):

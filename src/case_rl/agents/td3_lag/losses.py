@@ -10,10 +10,17 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 
-from case_rl.core.q_critics import bellman_target, clipped_double_q, q_values
+from case_rl.core.q_critics import (
+    bellman_target,
+    clipped_double_q,
+    cost_critic_target,
+    q_values,
+)
 from case_rl.models.networks import apply_mlp, make_mlp
 
 
@@ -45,10 +52,7 @@ def reward_target(params, batch, key, cfg):
     return bellman_target(batch["reward"], batch["terminated"], cfg.critic.gamma, next_v)
 
 
-def cost_target(params, batch, cfg):
-    next_a = mean_action(params.actor, batch["next_obs"], cfg)
-    next_c = q_values(params.qc_target, batch["next_obs"], next_a)[0]
-    return bellman_target(batch["cost"], batch["terminated"], cfg.critic.gamma, next_c)
+cost_target = partial(cost_critic_target, mean_action=mean_action)
 
 
 def actor_loss(actor, params, obs, lam, key, cfg):
