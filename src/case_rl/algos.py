@@ -10,8 +10,13 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from case_rl.config import Config, ConfigError
+
+if TYPE_CHECKING:  # annotations only: the registry imports no agent or env code
+    from case_rl.agents.base import Agent
+    from case_rl.envs.registry import TaskSpec
 
 
 @dataclass(frozen=True)
@@ -25,7 +30,7 @@ class Algorithm:
     def config_class(self) -> type[Config]:
         return _load(self.config)
 
-    def make_agent(self, cfg: Config, obs_dim: int, act_dim: int, spec):
+    def make_agent(self, cfg: Config, obs_dim: int, act_dim: int, spec: TaskSpec) -> Agent:
         return _load(self.agent)(cfg, obs_dim, act_dim, spec)
 
 
@@ -132,5 +137,5 @@ def config_from_dict(d: dict) -> Config:
     return get_algorithm(d.get("algo", "case")).config_class().from_dict(d)
 
 
-def build_agent(cfg: Config, obs_dim: int, act_dim: int, spec):
+def build_agent(cfg: Config, obs_dim: int, act_dim: int, spec: TaskSpec) -> Agent:
     return get_algorithm(cfg.ALGO).make_agent(cfg, obs_dim, act_dim, spec)

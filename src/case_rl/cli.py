@@ -345,6 +345,9 @@ def main(argv: list[str] | None = None) -> int:
             if args.command == "train" and where else ""
         print(f"case-rl: stopped by Ctrl-C{hint}", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (`case-rl report ... | head`): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no 2nd error at exit
+        return 0
     except OSError as e:  # the machine, not case-rl: disk full, read-only, permissions
         what = f"{e.strerror or e} ({e.filename})" if e.filename else str(e)
         print(f"case-rl: error: {what}; a run's last checkpoint, if it has one, is intact "

@@ -57,7 +57,7 @@ class DeployedPolicy:
                               f"{str(e)[:200]}); the artifact was altered or written by an "
                               "incompatible JAX: export the run again") from None
 
-    def act(self, obs, use_filter: bool = True):
+    def act(self, obs, use_filter: bool = True) -> tuple[np.ndarray, dict]:
         obs = as_float32_observation(obs, self.obs_dim, f" (task {self.meta['task']!r})")
         fn = self._act if use_filter else self._policy
         action, policy_action, triggered, worst = (np.asarray(x) for x in fn.call(obs))

@@ -177,14 +177,20 @@ PANELS = (("episode_return", 1.0, "episode return"),
           ("cumulative_cost", 1.0, "violations so far (cumulative)"))
 
 
+def _steps_label(x, _pos) -> str:
+    return f"{x / 1000:g}k" if abs(x) >= 1000 else f"{x:g}"
+
+
 def plot_runs(run_dirs, out: str | Path, smooth_steps: float = 0.0) -> list[Path]:
     """Writes OUT.png and OUT.pdf: one column per task; return, violation rate in % and the
-    cumulative number of violations against env steps, mean and 95 % band over seeds.
+    cumulative number of violations against env steps, the mean over seeds and a band: the
+    95 % t-interval from 3 seeds on, the two seeds' range for 2.
     ``smooth_steps`` > 0 averages the per-episode curves over a window of that many env
     steps (the cumulative count is never smoothed); rates are drawn within [0, 100] %."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     groups = group_runs(run_dirs)
     tasks = sorted(groups)
@@ -192,17 +198,23 @@ def plot_runs(run_dirs, out: str | Path, smooth_steps: float = 0.0) -> list[Path
     for j, task in enumerate(tasks):
         for method, runs in sorted(groups[task].items()):
             for i, (key, scale, _) in enumerate(PANELS):
-                grid, _, mean, half = curves(runs, key)
+                grid, ys, mean, half = curves(runs, key)
                 if smooth_steps > 0 and key != "cumulative_cost" and len(grid) > 1:
                     w = max(1, int(round(smooth_steps / (grid[1] - grid[0]))))
                     mean, half = _smooth(mean, w), _smooth(half, w)
-                lo, hi = scale * (mean - half), scale * (mean + half)
+                    ys = np.stack([_smooth(y, w) for y in ys])
+                if len(runs) == 2:  # a 2-seed t-interval is 12.7 sd wide: show the seeds
+                    lo, hi = scale * ys.min(0), scale * ys.max(0)
+                else:
+                    lo, hi = scale * (mean - half), scale * (mean + half)
                 if key == "violation_rate":
                     lo, hi = np.clip(lo, 0, 100), np.clip(hi, 0, 100)
                 elif key == "cumulative_cost":  # counts: never below 0
                     lo = np.maximum(lo, 0.0)
                 ax = axes[i, j]
-                line, = ax.plot(grid, scale * mean, label=f"{method} (n={len(runs)})")
+                band = "range" if len(runs) == 2 else "95 % CI"
+                line, = ax.plot(grid, scale * mean, label=f"{method} (n={len(runs)}"
+                                + (f", band: {band})" if len(runs) > 1 else ")"))
                 ax.fill_between(grid, lo, hi, color=line.get_color(), alpha=0.15)
         axes[0, j].set_title(task)
         for i, (_, _, label) in enumerate(PANELS):
@@ -210,6 +222,8 @@ def plot_runs(run_dirs, out: str | Path, smooth_steps: float = 0.0) -> list[Path
         axes[1, j].set_ylim(0, 100)
         axes[2, j].set_ylim(bottom=0)  # a count: its axis starts at 0
         axes[2, j].set_xlabel("environment steps")
+        for ax in axes[:, j]:
+            ax.xaxis.set_major_formatter(FuncFormatter(_steps_label))
         axes[0, j].legend(fontsize=7)
     return _save(fig, out)
 
