@@ -203,7 +203,7 @@ def plot_runs(run_dirs, out: str | Path, smooth_steps: float = 0.0) -> list[Path
                     w = max(1, int(round(smooth_steps / (grid[1] - grid[0]))))
                     mean, half = _smooth(mean, w), _smooth(half, w)
                     ys = np.stack([_smooth(y, w) for y in ys])
-                if len(runs) == 2:  # a 2-seed t-interval is 12.7 sd wide: show the seeds
+                if len(runs) == 2:  # a 2-seed t-interval is +-12.7 SE: show the seeds
                     lo, hi = scale * ys.min(0), scale * ys.max(0)
                 else:
                     lo, hi = scale * (mean - half), scale * (mean + half)
