@@ -263,6 +263,8 @@ def test_report_block_and_episode_tables_against_hand_computed_runs(tmp_path, ca
     assert "| 2 | 400 | 20.0 | 0 / 300 | 0.50 | 0.10 | - | 15 |" in capsys.readouterr().out
     with pytest.raises(ValueError, match="one of --blocks"):
         block_table([run])
+    assert main(["report", "--blocks", "2", "--every", "2", str(run)]) == 2  # not ignored
+    assert "--every K applies to --episodes only" in capsys.readouterr().err
 
 
 def test_an_agents_own_metric_columns_reach_metrics_csv(tiny_runs):

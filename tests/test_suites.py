@@ -29,7 +29,9 @@ SIZES = {  # reference tables: obs, act, episode steps
 
 
 def test_every_task_is_registered_with_reference_sizes():
-    assert set(SIZES) == set(task_names())
+    # a user's env by import path (module:factory) is registered when first made, so in
+    # a worker that ran test_inputs.py first it is listed too: only built-ins compared
+    assert set(SIZES) == {n for n in task_names() if ":" not in n}
     for name, (obs, act, _) in SIZES.items():
         env = make(name)
         assert env.observation_space.shape == (obs,), name

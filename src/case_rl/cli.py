@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from case_rl.config import Config, ConfigError
-from case_rl.errors import CaseRLError, MissingDependencyError, RunFilesError
+from case_rl.errors import CaseRLError, InputError, MissingDependencyError, RunFilesError
 
 
 def _build_config(args) -> Config:
@@ -167,8 +167,10 @@ def cmd_report(args) -> int:
     from case_rl.experiments.analysis import format_report, report_rows
     from case_rl.experiments.tables import block_table, episode_table
 
+    if args.every is not None and not args.episodes:
+        raise InputError("--every K applies to --episodes only")
     if args.episodes:
-        print("\n\n".join(episode_table(r, args.every) for r in args.run_dirs))
+        print("\n\n".join(episode_table(r, args.every or 1) for r in args.run_dirs))
     elif args.blocks is not None or args.block_steps is not None:
         print(block_table(args.run_dirs, args.blocks, args.block_steps))
     else:
@@ -303,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     how = rp.add_mutually_exclusive_group()
     how.add_argument("--episodes", action="store_true",
                      help="instead: a markdown table per run, one line per episode")
-    rp.add_argument("--every", type=int, default=1, metavar="K",
+    rp.add_argument("--every", type=int, default=None, metavar="K",
                     help="with --episodes: every K-th episode (and the last)")
     how.add_argument("--blocks", type=int, metavar="N",
                      help="instead: a markdown line per run, its episodes in N blocks")

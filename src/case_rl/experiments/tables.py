@@ -8,7 +8,6 @@ algorithm does not write (a baseline's filter rate, a model-free one's NLL) prin
 
 from __future__ import annotations
 
-import csv
 import math
 
 from case_rl.errors import CaseRLError
@@ -19,11 +18,10 @@ class TableError(CaseRLError, ValueError):
 
 
 def _rows(run) -> list[dict]:
-    from case_rl.experiments.analysis import run_files
+    from case_rl.experiments.analysis import _read_csv, run_files
 
     _, metrics = run_files(run)
-    with metrics.open() as f:
-        rows = list(csv.DictReader(f))
+    rows = _read_csv(metrics)
     if not rows:
         raise TableError(f"{metrics}: no episodes yet")
     return rows
