@@ -23,10 +23,8 @@ def test_defaults_are_table3():
     assert (actor.learning_rate, actor.lagrange_lr, cfg.critic.polyak) == (5e-4, 3e-4, 0.995)
     assert (actor.hidden_layers, actor.hidden_units, actor.activation) == (2, 256, "relu")
     assert cfg.filter.horizon == 5
-    # the eq. (5) optimiser is the one exception, picked by measurement (docs/performance.md);
-    # the paper's is the preset case-paper (Table 3 as printed)
     assert (cfg.filter.optimizer, cfg.filter.optimization_steps, cfg.filter.learning_rate) == (
-        "adam", 10, 0.2)
+        "sgd", 50, 0.1)
     from case_rl.algos import PRESETS
     paper = CASEConfig().with_overrides(PRESETS["case-paper"][1])
     assert (paper.filter.optimizer, paper.filter.optimization_steps,

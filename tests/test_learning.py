@@ -18,8 +18,9 @@ docs/runs/quad2d-stab-s1-1600-u100-*.csv, and a rerun on a slower AMD EPYC):
 
 - violations / steps, filter vs none: 108 / 732 (14.8 %) vs 303 / 789 (38.4 %), ratio
   0.38; rerun 110 / 775 (14.2 %) vs 274 / 788 (34.8 %), ratio 0.41 (both with the paper's
-  eq. (5) optimiser, 50 sgd steps). With the default since 2026-12-15 (10 adam steps, lr
-  0.2; docs/performance.md): 149 / 783 (19.0 %) vs 298 / 784 (38.0 %), ratio 0.50, of
+  eq. (5) optimiser, 50 sgd steps: the default again since 2026-12-16; this file passed with
+  it then). With the former default (10 adam steps, lr 0.2; docs/performance.md):
+  149 / 783 (19.0 %) vs 298 / 784 (38.0 %), ratio 0.50, of
   which 43 vs 192 after the warm-up. Asserted: < 0.6.
 - CASE's return, episode 1 vs the mean of its last 2 episodes (4 and 5): 30.0 vs 130.3
   (4.3x); rerun 30.0 vs 185.5 (6.2x); with the adam default 30.0 vs 112.0 (3.7x).

@@ -25,15 +25,17 @@ class FilterConfig:
     horizon: int = 5  # H_filter
     # m + 1 planned actions u_t..u_{t+m}; the base policy fills the rest of H_filter.
     plan_steps: int = 3  # not in paper
-    # Table 3 gives 50 plain gradient steps at lr 0.1 (the paper's preset, ~70 ms a
-    # decision here); the default is adam, 10 steps at lr 0.2: lower eq. (5) objectives
-    # on 200 triggered states in ~16 ms (docs/performance.md, the table it was picked from)
-    optimization_steps: int = 10  # not the paper's 50: see above
-    learning_rate: float = 0.2  # not the paper's 0.1: see above
+    # Table 3: 50 plain gradient steps at lr 0.1 on eq. (5). Steps proportional to the
+    # gradient keep the plan near the policy where the critic is flat; 10 adam steps at lr
+    # 0.2 (the default until 2026-12-16, picked on quad2d) move every coordinate ~0.2 a
+    # step and drove half of walker's planned action components to the bounds, raising its
+    # violations 27x (docs/notes/defaults-across-tasks.md, section 4)
+    optimization_steps: int = 50
+    learning_rate: float = 0.1
     # update rule on eq. (5): the paper's plain gradient descent ("sgd"), adam, or
     # "search": gradient steps whose size is picked among search_candidates sizes scored
     # in one batched rollout, stopping when none improves (optimization_steps = at most)
-    optimizer: Literal["sgd", "adam", "search"] = "adam"  # not the paper's sgd: see above
+    optimizer: Literal["sgd", "adam", "search"] = "sgd"
     search_candidates: int = 8  # not in paper: step sizes learning_rate * 2^(-2..5)
     # eps_safe of eq. (4); None = the task's own default (0.5, Table 3).
     eps_safe: float | None = None
