@@ -82,7 +82,7 @@ PRESETS: dict[str, tuple[str, list[str]]] = {
     "case-notail": ("case", ["filter.base_policy_tail=false"]),
     "case-safety-termination": ("case", ["critic.safety_uses_termination=true"]),
     # Table 3 as printed: its filter optimiser (50 plain gradient steps at lr 0.1; the
-    # default since 2026-12-16, pinned here so that the preset stays Table 3), and
+    # default, pinned here so that the preset stays Table 3), and
     # where the paper is silent the settings case-rl used before it fitted the model per
     # env step (100 model steps per episode)
     "case-paper": ("case", ["filter.optimizer=sgd", "filter.optimization_steps=50",

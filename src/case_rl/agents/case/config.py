@@ -27,7 +27,7 @@ class FilterConfig:
     plan_steps: int = 3  # not in paper
     # Table 3: 50 plain gradient steps at lr 0.1 on eq. (5). Steps proportional to the
     # gradient keep the plan near the policy where the critic is flat; 10 adam steps at lr
-    # 0.2 (the default until 2026-12-16, picked on quad2d) move every coordinate ~0.2 a
+    # 0.2 (tried as the default, picked on quad2d) move every coordinate ~0.2 a
     # step and drove half of walker's planned action components to the bounds, raising its
     # violations 27x (docs/notes/defaults-across-tasks.md, section 4)
     optimization_steps: int = 50
