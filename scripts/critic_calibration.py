@@ -43,6 +43,10 @@ def main() -> None:
     p, data = agent.params, np.load(ckpt / "buffer.npz")
     n, length = int(data["size"]), spec.episode_steps
     obs, act, cost, state_cost = (data[k][:n] for k in ("obs", "act", "cost", "obs_cost"))
+    if n % length or data["terminated"][:n].any() or int(data["added"]) > n:
+        raise SystemExit(f"{run}: the buffer is not whole {length}-step episodes (early "
+                         "termination or a wrapped buffer); this script reads fixed-length "
+                         "episodes only")
     pred = eqx.filter_vmap(lambda m: predict_member(m, p.stats, jnp.asarray(obs),
                                                     jnp.asarray(act), cfg.model),
                            in_axes=(eqx.if_array(0),))(p.model)
