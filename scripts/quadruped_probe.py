@@ -1,0 +1,156 @@
+"""Probes of why CASE's quadruped violates (docs/notes/defaults-across-tasks.md, 5b).
+
+From a CASE run's checkpoint (a copy of it; the run is not touched):
+
+    python scripts/quadruped_probe.py RUN starts [--early-fraction F] [--lam L] [--clip]
+        200 update pairs with eq. (3)'s safe starts partly drawn from the episodes' first
+        25 steps, lambda held at L, the safety value optionally clipped to
+        [0, 1 / (1 - gamma_safe)]; then 2 explored episodes without the filter, and the
+        members' open-loop max |hinge| against the real one along the first.
+    python scripts/quadruped_probe.py RUN model
+        one-step hinge errors on a fresh episode before and after 2 000 / 4 000 / 8 000 more
+        model steps on the same buffer.
+
+Uses the agent's internals (its fused update and the model's training step): a research
+probe, not an API. Assumes fixed-length 1 000-step episodes (rwrl-quadruped).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import case_rl.agents.case.actor as actor_module
+from case_rl.experiments.evaluate import read_config
+from case_rl.models.dynamics import predict_member
+from case_rl.models.training import _model_train, fit_stats
+from case_rl.training import checkpoint
+from case_rl.training.trainer import Trainer, run_episode
+
+EPISODE, HINGES, CHUNK = 1000, 16, 50
+
+
+def load(run: Path):
+    work = Path(tempfile.mkdtemp()) / "run"
+    shutil.copytree(run, work)
+    tr = Trainer(read_config(work / "config.json"), work, show_progress=False,
+                 tensorboard=False)
+    if not checkpoint.maybe_resume(tr):
+        raise SystemExit(f"{run}: no checkpoint")
+    return tr
+
+
+def fresh_episode(tr):
+    tr.episode += 1
+    return run_episode(tr.env, tr.agent, tr.episode_seed(), use_filter=False,
+                       max_steps=EPISODE)
+
+
+def member_predictions(agent, model, stats, obs, act, open_loop: bool):
+    """[B, T, obs]: one-step predictions along (obs, act), or open-loop from obs[0]."""
+    def one(net):
+        if not open_loop:
+            return predict_member(net, stats, obs, act, agent.cfg.model).next_mean
+
+        def step(s, a):
+            m = predict_member(net, stats, s, a, agent.cfg.model).next_mean
+            return m, m
+        return jax.lax.scan(step, obs[0], act)[1]
+    return eqx.filter_vmap(one, in_axes=(eqx.if_array(0),))(model)
+
+
+def starts(tr, fraction: float, lam: float, clip: bool, pairs: int) -> None:
+    ag, buf = tr.agent, tr.buffer
+    if clip:  # the safety value bounded where eq. (3) reads it
+        plain = actor_module.member_returns
+        actor_module.member_returns = lambda traj, v, vs, cfg: plain(
+            traj, v, jnp.clip(vs, 0.0, 1.0 / (1.0 - cfg.safety_gamma)), cfg)
+    held = jnp.asarray(lam, jnp.float32)
+    ag.params = eqx.tree_at(lambda p: p.lagrange, ag.params, held)
+    safe = buf.view("obs_cost") == 0.0
+    pool = np.flatnonzero(safe)
+    early = np.flatnonzero(safe & (np.arange(buf.size) % EPISODE < 25))
+    rng = np.random.default_rng(0)
+    print(f"safe states {pool.size}, of them in the first 25 steps {early.size}")
+    cfg = ag.cfg
+    for chunk in range(pairs // CHUNK):
+        s, s_cost = map(jnp.asarray, buf.start_states(CHUNK, cfg.critic.batch_size,
+                                                      safe_only=False, with_costs=True))
+        idx = pool[rng.integers(0, pool.size, (CHUNK, cfg.actor.batch_size))]
+        use = rng.random(idx.shape) < fraction
+        idx = np.where(use, early[rng.integers(0, early.size, idx.shape)], idx)
+        ag.key, keys = ag._key_chain(ag.key, 2 * CHUNK)
+        params, copt, popt, info = ag._update_pairs(
+            ag.params, ag.opt_states.critics, ag.opt_states.policy, s, s_cost,
+            jnp.asarray(buf.data["obs"][idx]), keys.reshape((CHUNK, 2) + keys.shape[1:]),
+            cfg, ag.cost_limit, ag.cost_fn)
+        ag.params = eqx.tree_at(lambda p: p.lagrange, params, held)
+        ag.opt_states = ag.opt_states._replace(critics=copt, policy=popt)
+        print(f"pairs {(chunk + 1) * CHUNK}: imagined cost return "
+              f"{float(info['cost_return']):.3f}", flush=True)
+    for ep in range(2):
+        trans, st = fresh_episode(tr)
+        c = trans["cost"]
+        print(f"episode {ep}: return {st.episode_return:.1f}, violations "
+              f"{int(st.episode_cost)}, first at step {int(np.argmax(c > 0)) if c.any() else None}")
+        if ep == 0:
+            obs, act = jnp.asarray(trans["obs"][:41]), jnp.asarray(trans["act"][:40])
+            pred = member_predictions(ag, ag.params.model, ag.params.stats, obs, act, True)
+            pm = np.abs(np.asarray(pred[..., :HINGES])).max(-1)
+            real = np.abs(np.asarray(obs[:, :HINGES])).max(-1)
+            for t in (5, 10, 15, 20, 30, 40):
+                print(f"step {t}: real max|hinge| {real[t]:.3f}, members "
+                      f"{np.round(pm[:, t - 1], 3)}")
+
+
+def model_fit(tr) -> None:
+    ag, buf = tr.agent, tr.buffer
+    trans, st = fresh_episode(tr)
+    print(f"fresh episode: {int(st.episode_cost)} violations")
+    obs, act, nxt = (jnp.asarray(trans[k][:40]) for k in ("obs", "act", "next_obs"))
+
+    def report(tag, model, stats):
+        pred = member_predictions(ag, model, stats, obs, act, False)
+        err = np.abs(np.asarray(pred[..., :HINGES]) - np.asarray(nxt[None, :, :HINGES])).mean()
+        move = np.abs(np.asarray(nxt[:, :HINGES] - obs[:, :HINGES])).mean()
+        print(f"{tag}: mean one-step hinge error {err:.4f} rad (mean |change| {move:.4f})",
+              flush=True)
+
+    model, opt = ag.params.model, ag.opt_states.model
+    report("checkpoint", model, ag.params.stats)
+    stats = fit_stats(buf.view("obs"), buf.view("act"), buf.view("next_obs"),
+                      buf.view("reward"))
+    done = 0
+    for target in (2000, 4000, 8000):
+        while done < target:
+            b, w = buf.model_batches(500, ag.cfg.model.ensemble_size, ag.cfg.model.batch_size)
+            model, opt, losses = _model_train(model, opt, stats, b, w, ag.cfg.model)
+            done += 500
+        report(f"+{target} model steps (NLL {float(np.asarray(losses)[-1]):.1f})", model, stats)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("probe", choices=("starts", "model"))
+    ap.add_argument("--early-fraction", type=float, default=0.5)
+    ap.add_argument("--lam", type=float, default=5.0)
+    ap.add_argument("--clip", action="store_true")
+    ap.add_argument("--pairs", type=int, default=200)
+    a = ap.parse_args()
+    tr = load(a.run)
+    if a.probe == "starts":
+        starts(tr, a.early_fraction, a.lam, a.clip, a.pairs)
+    else:
+        model_fit(tr)
+
+
+if __name__ == "__main__":
+    main()
