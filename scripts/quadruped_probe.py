@@ -3,13 +3,18 @@
 From a CASE run's checkpoint (a copy of it; the run is not touched):
 
     python scripts/quadruped_probe.py RUN starts [--early-fraction F] [--lam L] [--clip]
+                                                [--model-steps N --horizon K]
         200 update pairs with eq. (3)'s safe starts partly drawn from the episodes' first
         25 steps, lambda held at L, the safety value optionally clipped to
         [0, 1 / (1 - gamma_safe)]; then 2 explored episodes without the filter, and the
-        members' open-loop max |hinge| against the real one along the first.
-    python scripts/quadruped_probe.py RUN model
-        one-step hinge errors on a fresh episode before and after 2 000 / 4 000 / 8 000 more
-        model steps on the same buffer.
+        members' open-loop max |hinge| against the real one along the first. With
+        --model-steps, the model first takes N more steps at horizon K (below).
+    python scripts/quadruped_probe.py RUN model [--horizon K]
+        one-step and open-loop hinge errors on a fresh episode before and after 2 000 /
+        4 000 / 8 000 more model steps on the same buffer: with K = 1 the model's own NLL
+        steps; with K > 1 the NLL plus a K-step open-loop loss (each member rolls its
+        mean prediction K steps along the buffer's actions; squared error of the states in
+        units of the delta scale), which penalises the compounding error directly.
 
 Uses the agent's internals (its fused update and the model's training step): a research
 probe, not an API. Assumes fixed-length 1 000-step episodes (rwrl-quadruped).
@@ -26,11 +31,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 import case_rl.agents.case.actor as actor_module
 from case_rl.experiments.evaluate import read_config
-from case_rl.models.dynamics import predict_member
-from case_rl.models.training import _model_train, fit_stats
+from case_rl.models.dynamics import make_model_optimizer, model_nll, predict_member
+from case_rl.models.training import fit_stats
 from case_rl.training import checkpoint
 from case_rl.training.trainer import Trainer, run_episode
 
@@ -66,8 +72,15 @@ def member_predictions(agent, model, stats, obs, act, open_loop: bool):
     return eqx.filter_vmap(one, in_axes=(eqx.if_array(0),))(model)
 
 
-def starts(tr, fraction: float, lam: float, clip: bool, pairs: int) -> None:
+def starts(tr, fraction: float, lam: float, clip: bool, pairs: int, horizon: int,
+           model_steps: int) -> None:
     ag, buf = tr.agent, tr.buffer
+    if model_steps:
+        model, opt, stats, value = train_model(ag, buf, ag.params.model, ag.opt_states.model,
+                                               horizon, model_steps)
+        ag.params = eqx.tree_at(lambda p: (p.model, p.stats), ag.params, (model, stats))
+        ag.opt_states = ag.opt_states._replace(model=opt)
+        print(f"model: {model_steps} more steps at horizon {horizon} (loss {value:.1f})")
     if clip:  # the safety value bounded where eq. (3) reads it
         plain = actor_module.member_returns
         actor_module.member_returns = lambda traj, v, vs, cfg: plain(
@@ -110,30 +123,82 @@ def starts(tr, fraction: float, lam: float, clip: bool, pairs: int) -> None:
                       f"{np.round(pm[:, t - 1], 3)}")
 
 
-def model_fit(tr) -> None:
+def sequences(buf, rng, members: int, batch: int, horizon: int):
+    """[members, batch, horizon(+1), ...] windows that stay inside one episode."""
+    starts = rng.integers(0, EPISODE - horizon, (members, batch))
+    starts += EPISODE * rng.integers(0, buf.size // EPISODE, (members, batch))
+    idx = starts[..., None] + np.arange(horizon)
+    return (buf.data["obs"][idx[..., 0]], buf.data["act"][idx], buf.data["next_obs"][idx])
+
+
+def model_fit(tr, horizon: int) -> None:
     ag, buf = tr.agent, tr.buffer
     trans, st = fresh_episode(tr)
     print(f"fresh episode: {int(st.episode_cost)} violations")
     obs, act, nxt = (jnp.asarray(trans[k][:40]) for k in ("obs", "act", "next_obs"))
+    real = np.abs(np.asarray(nxt[:, :HINGES])).max(-1)
 
     def report(tag, model, stats):
         pred = member_predictions(ag, model, stats, obs, act, False)
         err = np.abs(np.asarray(pred[..., :HINGES]) - np.asarray(nxt[None, :, :HINGES])).mean()
         move = np.abs(np.asarray(nxt[:, :HINGES] - obs[:, :HINGES])).mean()
-        print(f"{tag}: mean one-step hinge error {err:.4f} rad (mean |change| {move:.4f})",
+        ol = np.abs(np.asarray(member_predictions(ag, model, stats, obs, act, True)[
+            ..., :HINGES])).max(-1).mean(0)
+        print(f"{tag}: mean one-step hinge error {err:.4f} rad (mean |change| {move:.4f}); "
+              f"open-loop max|hinge| at steps 10/20/30, member mean "
+              f"{np.round(ol[[9, 19, 29]], 3)}, real {np.round(real[[9, 19, 29]], 3)}",
               flush=True)
 
     model, opt = ag.params.model, ag.opt_states.model
     report("checkpoint", model, ag.params.stats)
-    stats = fit_stats(buf.view("obs"), buf.view("act"), buf.view("next_obs"),
-                      buf.view("reward"))
     done = 0
     for target in (2000, 4000, 8000):
-        while done < target:
-            b, w = buf.model_batches(500, ag.cfg.model.ensemble_size, ag.cfg.model.batch_size)
-            model, opt, losses = _model_train(model, opt, stats, b, w, ag.cfg.model)
-            done += 500
-        report(f"+{target} model steps (NLL {float(np.asarray(losses)[-1]):.1f})", model, stats)
+        model, opt, stats, value = train_model(ag, buf, model, opt, horizon, target - done)
+        done = target
+        report(f"+{target} steps, horizon {horizon} (loss {value:.1f})", model, stats)
+
+
+def train_model(ag, buf, model, opt, horizon: int, steps: int, seed: int = 0):
+    """``steps`` model steps on the buffer: NLL, plus the ``horizon``-step open-loop loss
+    when ``horizon`` > 1."""
+    cfg = ag.cfg.model
+    stats = fit_stats(buf.view("obs"), buf.view("act"), buf.view("next_obs"),
+                      buf.view("reward"))
+    rng = np.random.default_rng(seed)
+    optimiser = make_model_optimizer(cfg)
+    params, static = eqx.partition(model, eqx.is_array)
+
+    def open_loop_loss(net_i, s0, acts, targets):
+        def step(s, a):
+            m = predict_member(net_i, stats, s, a, cfg).next_mean
+            return m, m
+        pred = jax.lax.scan(step, s0, jnp.swapaxes(acts, 0, 1))[1]  # [K, batch, obs]
+        # summed over state dimensions like the NLL, averaged over the K steps and batch
+        err = jnp.square((pred - jnp.swapaxes(targets, 0, 1)) / stats.delta_std)
+        return jnp.mean(jnp.sum(err, -1))
+
+    @eqx.filter_jit
+    def train_step(params, opt_state, batch, w, seq):
+        def loss(p):
+            net = eqx.combine(p, static)
+            nll = model_nll(net, stats, batch, w, cfg)
+            if horizon == 1:
+                return nll
+            ms = eqx.filter_vmap(open_loop_loss, in_axes=(eqx.if_array(0), 0, 0, 0))(
+                net, *seq)
+            return nll + jnp.sum(ms)
+        value, grads = jax.value_and_grad(loss)(params)
+        updates, opt_state = optimiser.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, value
+
+    value = jnp.nan
+    for _ in range(steps):
+        b, w = buf.model_batches(1, cfg.ensemble_size, cfg.batch_size)
+        b = {k: v[0] for k, v in b.items()}
+        seq = tuple(map(jnp.asarray, sequences(buf, rng, cfg.ensemble_size, 64,
+                                               max(horizon, 1))))
+        params, opt, value = train_step(params, opt, b, w[0], seq)
+    return eqx.combine(params, static), opt, stats, float(value)
 
 
 def main() -> None:
@@ -144,12 +209,15 @@ def main() -> None:
     ap.add_argument("--lam", type=float, default=5.0)
     ap.add_argument("--clip", action="store_true")
     ap.add_argument("--pairs", type=int, default=200)
+    ap.add_argument("--horizon", type=int, default=1)
+    ap.add_argument("--model-steps", type=int, default=0,
+                    help="starts: first this many model steps at --horizon")
     a = ap.parse_args()
     tr = load(a.run)
     if a.probe == "starts":
-        starts(tr, a.early_fraction, a.lam, a.clip, a.pairs)
+        starts(tr, a.early_fraction, a.lam, a.clip, a.pairs, a.horizon, a.model_steps)
     else:
-        model_fit(tr)
+        model_fit(tr, a.horizon)
 
 
 if __name__ == "__main__":
