@@ -153,7 +153,8 @@ def model_fit(tr, horizon: int) -> None:
     report("checkpoint", model, ag.params.stats)
     done = 0
     for target in (2000, 4000, 8000):
-        model, opt, stats, value = train_model(ag, buf, model, opt, horizon, target - done)
+        model, opt, stats, value = train_model(ag, buf, model, opt, horizon, target - done,
+                                               seed=done)
         done = target
         report(f"+{target} steps, horizon {horizon} (loss {value:.1f})", model, stats)
 
