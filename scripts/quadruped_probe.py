@@ -23,6 +23,7 @@ probe, not an API. Assumes fixed-length 1 000-step episodes (rwrl-quadruped).
 from __future__ import annotations
 
 import argparse
+import atexit
 import shutil
 import tempfile
 from pathlib import Path
@@ -44,12 +45,21 @@ EPISODE, HINGES, CHUNK = 1000, 16, 50
 
 
 def load(run: Path):
-    work = Path(tempfile.mkdtemp()) / "run"
+    root = Path(tempfile.mkdtemp())
+    atexit.register(shutil.rmtree, root, True)  # the copy holds the whole replay buffer
+    work = root / "run"
     shutil.copytree(run, work)
     tr = Trainer(read_config(work / "config.json"), work, show_progress=False,
                  tensorboard=False)
     if not checkpoint.maybe_resume(tr):
         raise SystemExit(f"{run}: no checkpoint")
+    buf = tr.buffer
+    # step indices and windows below are read off the buffer position: refuse anything
+    # but whole, unwrapped 1 000-step episodes instead of slicing it wrongly
+    if tr.cfg.train.task != "rwrl-quadruped" or buf.size % EPISODE or buf.added != buf.size:
+        raise SystemExit(f"{run}: needs an rwrl-quadruped run whose buffer is whole "
+                         f"{EPISODE}-step episodes (task {tr.cfg.train.task}, "
+                         f"{buf.size} transitions, {buf.added} ever added)")
     return tr
 
 
@@ -104,6 +114,9 @@ def starts(tr, fraction: float, lam: float, clip: bool, pairs: int, horizon: int
             ag.params, ag.opt_states.critics, ag.opt_states.policy, s, s_cost,
             jnp.asarray(buf.data["obs"][idx]), keys.reshape((CHUNK, 2) + keys.shape[1:]),
             cfg, ag.cost_limit, ag.cost_fn)
+        broken = [k for k, v in info.items() if k.startswith("nonfinite_") and int(v) < CHUNK]
+        if broken:  # the agent's own update would refuse these parameters too
+            raise SystemExit(f"update pairs went non-finite ({', '.join(broken)})")
         ag.params = eqx.tree_at(lambda p: p.lagrange, params, held)
         ag.opt_states = ag.opt_states._replace(critics=copt, policy=popt)
         print(f"pairs {(chunk + 1) * CHUNK}: imagined cost return "
@@ -124,7 +137,8 @@ def starts(tr, fraction: float, lam: float, clip: bool, pairs: int, horizon: int
 
 
 def sequences(buf, rng, members: int, batch: int, horizon: int):
-    """[members, batch, horizon(+1), ...] windows that stay inside one episode."""
+    """Windows of ``horizon`` steps inside one episode: start states [members, batch, obs],
+    actions [members, batch, horizon, act], next states [members, batch, horizon, obs]."""
     starts = rng.integers(0, EPISODE - horizon, (members, batch))
     starts += EPISODE * rng.integers(0, buf.size // EPISODE, (members, batch))
     idx = starts[..., None] + np.arange(horizon)
@@ -199,6 +213,8 @@ def train_model(ag, buf, model, opt, horizon: int, steps: int, seed: int = 0):
         seq = tuple(map(jnp.asarray, sequences(buf, rng, cfg.ensemble_size, 64,
                                                max(horizon, 1))))
         params, opt, value = train_step(params, opt, b, w[0], seq)
+    if not np.isfinite(float(value)):
+        raise SystemExit(f"model loss went non-finite ({float(value)})")
     return eqx.combine(params, static), opt, stats, float(value)
 
 
