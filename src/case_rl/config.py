@@ -59,10 +59,16 @@ class ModelConfig:
     # of s' cannot call every action unsafe when the data hold safe states (rwrl-quadruped,
     # docs/configuration.md, model.classifier_input)
     classifier_input: Literal["state_action", "next_state"] = "state_action"
+    # not in paper: K > 1 adds to the NLL each member's K-step open-loop error on windows
+    # of K real steps of one episode (models/dynamics.open_loop_loss); 1 = the NLL alone.
+    # Members fitted by one-step NLL all under-predicted the quadruped's leg drift by half
+    # (docs/configuration.md, model.rollout_horizon)
+    rollout_horizon: int = 1
+    rollout_batch: int = 64  # not in paper: windows per member per model step
 
     def validate(self) -> None:
         _positive(self, "ensemble_size", "hidden_layers", "hidden_units", "batch_size",
-                  "updates_per_episode", "learning_rate")
+                  "updates_per_episode", "learning_rate", "rollout_horizon", "rollout_batch")
         if self.updates_per_step is not None and not self.updates_per_step > 0:
             raise ConfigError("model.updates_per_step must be > 0, or null for "
                               "model.updates_per_episode after every episode")

@@ -39,6 +39,10 @@ class ReplayBuffer:
             "policy_act": np.zeros((capacity, act_dim), f32),
         }
         self.boot = np.zeros((capacity, members), f32)
+        # which episode each row belongs to (-1: never written): the model's open-loop
+        # windows (model_windows) must not run across an episode boundary
+        self.episode = np.full(capacity, -1, np.int64)
+        self.episodes = 0
 
     def add_episode(self, episode: dict[str, np.ndarray]) -> None:
         """Append an episode's transitions; without ``policy_act`` the applied actions are
@@ -53,6 +57,8 @@ class ReplayBuffer:
         for k in FIELDS:
             self.data[k][idx] = episode[k]
         self.boot[idx] = self.rng.poisson(1.0, size=(n, self.boot.shape[1]))
+        self.episode[idx] = self.episodes
+        self.episodes += 1
         self.ptr = int((self.ptr + n) % self.capacity)
         self.size = int(min(self.size + n, self.capacity))
         self.added += n
@@ -76,6 +82,23 @@ class ReplayBuffer:
         weights = self.boot[idx, np.arange(members)[None, :, None]]
         return batches, weights
 
+    def model_windows(self, updates: int, members: int, n: int, horizon: int):
+        """[updates, members, n] windows of ``horizon`` consecutive steps of one episode,
+        for the model's open-loop loss: start states [..., obs], actions [..., K, act],
+        true next states [..., K, obs] and a mask [..., K] that is 0 from the step where
+        the window would leave its episode (a window starting near an episode's end is
+        shorter; starts are uniform over D, so every transition is seen)."""
+        if self.size == 0:
+            raise DataError("model_windows() on an empty replay buffer")
+        # rows are contiguous per episode (mod capacity): the ids alone bound a window,
+        # also where the newest episode meets the oldest rows of a wrapped buffer
+        start = self.rng.integers(0, self.size, size=(updates, members, n))
+        idx = (start[..., None] + np.arange(horizon)) % self.capacity
+        mask = self.episode[idx] == self.episode[start][..., None]
+        idx = np.where(mask, idx, start[..., None])  # masked steps read a valid row
+        return (self.data["obs"][start], self.data["act"][idx], self.data["next_obs"][idx],
+                mask.astype(np.float32))
+
     def start_states(self, updates: int, n: int, safe_only: bool, with_costs: bool = False):
         """[updates, n, obs] real states; with ``safe_only`` only states with I(s) = 0;
         with ``with_costs`` also their I(s) ([updates, n])."""
@@ -94,7 +117,8 @@ class ReplayBuffer:
     def state_dict(self) -> dict:
         out = {k: self.view(k).copy() for k in FIELDS}
         out.update(boot=self.boot[: self.size].copy(), ptr=self.ptr, size=self.size,
-                   added=self.added)
+                   added=self.added, episode=self.episode[: self.size].copy(),
+                   episodes=self.episodes)
         return out
 
     def load_state_dict(self, state: dict) -> None:
@@ -107,3 +131,19 @@ class ReplayBuffer:
         self.size, self.ptr = n, int(state["ptr"])
         # a checkpoint from before the count existed had never wrapped (size < capacity)
         self.added = int(state["added"]) if "added" in state else n
+        if "episode" in state:
+            self.episode[:n], self.episodes = state["episode"], int(state["episodes"])
+        else:
+            self._infer_episodes()
+
+    def _infer_episodes(self) -> None:
+        """Episode ids for a checkpoint from before they were stored: within an episode
+        each row's s_{t+1} is bit for bit the next row's s_t (both copy the same array);
+        anywhere else a reset drew a new state."""
+        order = np.arange(self.size)
+        if self.size == self.capacity:
+            order = (self.ptr + order) % self.capacity
+        obs, nxt = self.data["obs"][order], self.data["next_obs"][order]
+        new = np.concatenate([[True], np.any(nxt[:-1] != obs[1:], axis=-1)])
+        self.episode[order] = np.cumsum(new) - 1
+        self.episodes = int(np.sum(new))

@@ -170,22 +170,59 @@ def model_nll(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig):
     return jnp.sum(weights * nll) / jnp.maximum(jnp.sum(weights), 1.0)
 
 
+def open_loop_loss(net, stats: ModelStats, windows, cfg: ModelConfig):
+    """The multi-step term of ``model.rollout_horizon`` K: each member's mean prediction
+    rolled K steps open loop from a real state with the real actions, its squared error
+    to the real states in units of the delta's std, summed over state dimensions (as the
+    NLL), averaged over the window's steps in one episode (``mask``) and the windows, and
+    summed over members. ``windows``: (s0 [B, n, obs], actions [B, n, K, act], next
+    states [B, n, K, obs], mask [B, n, K])."""
+    s0, acts, targets, mask = windows
+
+    def member_error(net_i, s0, acts, targets, mask):
+        def step(s, a):
+            s_next = predict_next_mean(net_i, stats, s, a, cfg)
+            return s_next, s_next
+
+        pred = jax.lax.scan(step, s0, jnp.swapaxes(acts, 0, 1))[1]  # [K, n, obs]
+        err = jnp.sum(jnp.square((pred - jnp.swapaxes(targets, 0, 1)) / stats.delta_std), -1)
+        m = mask.T
+        return jnp.sum(m * err) / jnp.maximum(jnp.sum(m), 1.0)
+
+    errors = eqx.filter_vmap(member_error, in_axes=(eqx.if_array(0), 0, 0, 0, 0))(
+        net, s0, acts, targets, mask)
+    return jnp.sum(errors)
+
+
+def model_loss(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig, windows=None):
+    """(the loss, its NLL part): the NLL, plus the open-loop term when ``windows`` are
+    given (rollout_horizon > 1). The NLL part is what the logs' ``model_nll`` reports
+    at every horizon."""
+    nll = model_nll(net, stats, batch, weights, cfg)
+    return (nll if windows is None else nll + open_loop_loss(net, stats, windows, cfg)), nll
+
+
 def make_model_optimizer(cfg: ModelConfig):
     return optax.adamw(cfg.learning_rate, weight_decay=cfg.weight_decay)
 
 
-def model_train(net, opt_state, stats: ModelStats, batches: dict, weights, cfg: ModelConfig):
-    """``U`` NLL gradient steps over stacked minibatches ``batches[k]: [U, B, batch, ...]``."""
+def model_train(net, opt_state, stats: ModelStats, batches: dict, weights, cfg: ModelConfig,
+                windows=None):
+    """``U`` gradient steps over stacked minibatches ``batches[k]: [U, B, batch, ...]`` of
+    the NLL, plus the open-loop term on ``windows`` (each array [U, B, ...]) if given.
+    Returns the trained net, the optimiser state and each step's NLL."""
     opt = make_model_optimizer(cfg)
     params, static = eqx.partition(net, eqx.is_array)
 
     def step(carry, xs):
         params, opt_state = carry
-        batch, w = xs
-        loss, grads = jax.value_and_grad(
-            lambda p: model_nll(eqx.combine(p, static), stats, batch, w, cfg))(params)
+        batch, w, win = xs
+        (_, nll), grads = jax.value_and_grad(
+            lambda p: model_loss(eqx.combine(p, static), stats, batch, w, cfg, win),
+            has_aux=True)(params)
         updates, opt_state = opt.update(grads, opt_state, params)
-        return (optax.apply_updates(params, updates), opt_state), loss
+        return (optax.apply_updates(params, updates), opt_state), nll
 
-    (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), (batches, weights))
+    (params, opt_state), losses = jax.lax.scan(step, (params, opt_state),
+                                              (batches, weights, windows))
     return eqx.combine(params, static), opt_state, losses

@@ -60,7 +60,11 @@ def train_model_phase(net, opt_state, buffer, cfg: ModelConfig, new: int):
     last, steps = float("nan"), 0
     for n in model_steps(cfg, buffer.added, new):
         batches, weights = buffer.model_batches(n, cfg.ensemble_size, cfg.batch_size)
-        net_new, opt_new, losses = _model_train(net, opt_state, stats, batches, weights, cfg)
+        windows = (buffer.model_windows(n, cfg.ensemble_size, cfg.rollout_batch,
+                                        cfg.rollout_horizon)
+                   if cfg.rollout_horizon > 1 else None)
+        net_new, opt_new, losses = _model_train(net, opt_state, stats, batches, weights, cfg,
+                                                windows)
         losses = np.asarray(losses)
         if not (np.all(np.isfinite(losses)) and bool(_all_finite(net_new))):
             raise TrainingDivergedError(
