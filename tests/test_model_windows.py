@@ -73,6 +73,17 @@ def test_windows_of_a_wrapped_buffer_never_join_the_newest_and_oldest_rows():
     _check_windows(buf, 3, lambda s: min(3, left[int(s)]))
 
 
+@pytest.mark.parametrize("capacity,lengths,horizon", [(10, [8], 5), (5, [5], 3),
+                                                      (5, [5, 5], 3)])
+def test_a_window_never_wraps_into_its_own_episode(capacity, lengths, horizon):
+    """One episode fills (or nearly fills) the buffer: its newest row is followed, mod
+    capacity, by its own oldest rows, under the same id."""
+    buf = _buffer(capacity, lengths)
+    first = 100 * (len(lengths) - 1)
+    n = lengths[-1]
+    _check_windows(buf, horizon, lambda s: min(horizon, first + n - int(s)))
+
+
 @pytest.mark.parametrize("capacity,lengths", [(50, [3, 5, 1, 7]), (6, [4, 4])])
 def test_episode_ids_of_an_older_checkpoint_are_recovered(capacity, lengths):
     buf = _buffer(capacity, lengths)

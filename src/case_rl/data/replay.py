@@ -90,11 +90,15 @@ class ReplayBuffer:
         shorter; starts are uniform over D, so every transition is seen)."""
         if self.size == 0:
             raise DataError("model_windows() on an empty replay buffer")
-        # rows are contiguous per episode (mod capacity): the ids alone bound a window,
-        # also where the newest episode meets the oldest rows of a wrapped buffer
-        start = self.rng.integers(0, self.size, size=(updates, members, n))
-        idx = (start[..., None] + np.arange(horizon)) % self.capacity
-        mask = self.episode[idx] == self.episode[start][..., None]
+        # a window ends at its episode's end and at the newest row: positions count from
+        # the oldest row, so a window never wraps from the newest rows into the oldest
+        # (which could carry the same episode id when one episode fills the buffer)
+        oldest = self.ptr if self.size == self.capacity else 0
+        pos = self.rng.integers(0, self.size, size=(updates, members, n))[..., None] + \
+            np.arange(horizon)
+        idx = (oldest + pos) % self.capacity
+        start = idx[..., 0]
+        mask = (self.episode[idx] == self.episode[start][..., None]) & (pos < self.size)
         idx = np.where(mask, idx, start[..., None])  # masked steps read a valid row
         return (self.data["obs"][start], self.data["act"][idx], self.data["next_obs"][idx],
                 mask.astype(np.float32))
@@ -146,4 +150,4 @@ class ReplayBuffer:
         obs, nxt = self.data["obs"][order], self.data["next_obs"][order]
         new = np.concatenate([[True], np.any(nxt[:-1] != obs[1:], axis=-1)])
         self.episode[order] = np.cumsum(new) - 1
-        self.episodes = int(np.sum(new))
+        self.episodes = int(np.sum(new)) if self.size else 0

@@ -180,11 +180,13 @@ def open_loop_loss(net, stats: ModelStats, windows, cfg: ModelConfig):
     s0, acts, targets, mask = windows
 
     def member_error(net_i, s0, acts, targets, mask):
-        def step(s, a):
-            s_next = predict_next_mean(net_i, stats, s, a, cfg)
+        def step(s, xs):
+            a, m = xs
+            # a window that left its episode holds its state: no extra step to overflow
+            s_next = jnp.where(m[:, None] > 0, predict_next_mean(net_i, stats, s, a, cfg), s)
             return s_next, s_next
 
-        pred = jax.lax.scan(step, s0, jnp.swapaxes(acts, 0, 1))[1]  # [K, n, obs]
+        pred = jax.lax.scan(step, s0, (jnp.swapaxes(acts, 0, 1), mask.T))[1]  # [K, n, obs]
         err = jnp.sum(jnp.square((pred - jnp.swapaxes(targets, 0, 1)) / stats.delta_std), -1)
         m = mask.T
         return jnp.sum(m * err) / jnp.maximum(jnp.sum(m), 1.0)

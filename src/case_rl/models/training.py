@@ -69,6 +69,7 @@ def train_model_phase(net, opt_state, buffer, cfg: ModelConfig, new: int):
         if not (np.all(np.isfinite(losses)) and bool(_all_finite(net_new))):
             raise TrainingDivergedError(
                 "model: non-finite NLL or parameters after this episode's model update "
+                "(the parameters also take model.rollout_horizon's open-loop term) "
                 f"(last losses {losses[-3:]}); lower model.learning_rate "
                 f"(now {cfg.learning_rate}){data_scale_hint(buffer)}")
         net, opt_state, last, steps = net_new, opt_new, float(losses[-1]), steps + n
