@@ -1,6 +1,6 @@
 """Planar quadrotor (safe-control-gym ``quadrotor_2D``) re-implemented with no extra dependency.
 
-Facts from ``shared/reference/benchmarks.md`` section 3. State
+Facts from safe-control-gym's planar quadrotor (its published model and tasks). State
 ``[x, x_dot, z, z_dot, theta, theta_dot]``; normalised action a in [-1, 1]^2 maps to
 thrusts ``T = (1 + 0.1 a) T_hover``. Control 50 Hz, physics 1 kHz (20 RK4 substeps;
 the original integrates at the same 1 kHz). Cost = 1 when the state after the step

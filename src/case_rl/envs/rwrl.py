@@ -1,6 +1,6 @@
 """Real-World RL suite constrained tasks re-created on ``dm-control``.
 
-Facts from ``shared/reference/benchmarks.md`` section 2 (google-research/realworldrl_suite,
+Facts from the original suite (google-research/realworldrl_suite,
 Apache-2.0; not on PyPI). dm_control cartpole swingup, walker walk and quadruped walk
 with the RWRL constraint definitions; ``safety_coeff`` c in [0, 1] scales every limit.
 Each constraint function returns True when the constraint is *satisfied*; the cost is

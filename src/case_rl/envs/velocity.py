@@ -1,6 +1,6 @@
 """Safety-Gymnasium velocity tasks re-created on current ``gymnasium[mujoco]``.
 
-Facts from ``shared/reference/velocity-tasks.md`` (read from safety-gymnasium 1.0.0):
+Facts read from safety-gymnasium 1.0.0's source:
 the Gymnasium MuJoCo ``-v4`` robot with its own reward, termination and 1000-step limit;
 cost = 1 when the velocity after the step exceeds the v1 threshold (no shaping). The
 velocity is the signed x-velocity of the root (position change over dt, Gymnasium's
