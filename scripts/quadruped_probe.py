@@ -16,6 +16,16 @@ From a CASE run's checkpoint (a copy of it; the run is not touched):
         mean prediction K steps along the buffer's actions; squared error of the states in
         units of the delta scale), which penalises the compounding error directly.
 
+    python scripts/quadruped_probe.py RUN grads
+        eq. (3)'s two terms on the checkpoint's policy from 8 x 64 safe starts: the norms
+        of the gradients of the tail reward return and of the tail cost return with
+        respect to the policy parameters, their cosine, and how many imagined per-step
+        cost probabilities and safety values sit in the saturated ranges.
+
+Every probe takes ``--set KEY=VALUE`` (repeatable): a config override of the loaded agent,
+its parameters left as checkpointed (``model.cost_source=known``: the task's own I(s) in
+imagination).
+
 Uses the agent's internals (its fused update and the model's training step): a research
 probe, not an API. Assumes fixed-length 1 000-step episodes (rwrl-quadruped).
 """
@@ -35,6 +45,9 @@ import numpy as np
 import optax
 
 import case_rl.agents.case.actor as actor_module
+from case_rl.agents.case.agent import known_state_cost
+from case_rl.agents.case.critics import ensemble_values, member_returns
+from case_rl.agents.case.imagination import imagine_ensemble
 from case_rl.experiments.evaluate import read_config
 from case_rl.models.dynamics import make_model_optimizer, model_nll, predict_member
 from case_rl.models.training import fit_stats
@@ -44,7 +57,7 @@ from case_rl.training.trainer import Trainer, run_episode
 EPISODE, HINGES, CHUNK = 1000, 16, 50
 
 
-def load(run: Path):
+def load(run: Path, overrides=()):
     root = Path(tempfile.mkdtemp())
     atexit.register(shutil.rmtree, root, True)  # the copy holds the whole replay buffer
     work = root / "run"
@@ -53,6 +66,10 @@ def load(run: Path):
                  tensorboard=False)
     if not checkpoint.maybe_resume(tr):
         raise SystemExit(f"{run}: no checkpoint")
+    if overrides:  # after resuming (a checkpoint refuses another config): the probe's
+        # own settings replace the agent's, its parameters stay the checkpoint's
+        tr.agent.cfg = tr.agent.cfg.with_overrides(list(overrides))
+        tr.agent.cost_fn = known_state_cost(tr.agent.cfg)
     buf = tr.buffer
     # step indices and windows below are read off the buffer position: refuse anything
     # but whole, unwrapped 1 000-step episodes instead of slicing it wrongly
@@ -218,10 +235,50 @@ def train_model(ag, buf, model, opt, horizon: int, steps: int, seed: int = 0):
     return eqx.combine(params, static), opt, stats, float(value)
 
 
+def grads(tr) -> None:
+    ag, buf = tr.agent, tr.buffer
+    cfg, p = ag.cfg, ag.params
+
+    def terms(policy, starts, key):
+        traj = imagine_ensemble(policy, p.model, p.stats, starts, key, cfg.critic.horizon,
+                                cfg.actor, cfg.model, cost_fn=ag.cost_fn)
+        v = ensemble_values(p.value, traj.states, p.stats, cfg.critic)
+        vs = ensemble_values(p.safety, traj.states, p.stats, cfg.critic)
+        ret, cost = member_returns(traj, v, vs, cfg.critic)
+        k = cfg.actor.tail_start
+        return ret.mean(0)[k:].mean(), cost.mean(0)[k:].mean(), traj.costs, vs
+
+    def flat(g):
+        return jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(
+            eqx.filter(g, eqx.is_array))])
+
+    reward_grad = eqx.filter_jit(eqx.filter_grad(lambda pol, s, k: terms(pol, s, k)[0]))
+    cost_grad = eqx.filter_jit(eqx.filter_grad(lambda pol, s, k: terms(pol, s, k)[1]))
+    starts_all = buf.start_states(8, cfg.actor.batch_size, safe_only=True)
+    rows, probs, values = [], [], []
+    for i in range(8):
+        s, key = jnp.asarray(starts_all[i]), jax.random.PRNGKey(i)
+        gr, gc = flat(reward_grad(p.policy, s, key)), flat(cost_grad(p.policy, s, key))
+        r, c, costs, vs = terms(p.policy, s, key)
+        cos = float(gr @ gc / (jnp.linalg.norm(gr) * jnp.linalg.norm(gc) + 1e-12))
+        rows.append((float(r), float(c), float(jnp.linalg.norm(gr)),
+                     float(jnp.linalg.norm(gc)), cos))
+        probs.append(np.asarray(costs).ravel())
+        values.append(np.asarray(vs).ravel())
+    r, c, ngr, ngc, cos = np.mean(rows, 0)
+    print(f"tail reward return {r:.3f}, tail cost return {c:.3f}; |grad R| {ngr:.4g}, "
+          f"|grad C| {ngc:.4g}, cosine(grad R, grad C) {cos:.3f} (means over 8 batches)")
+    pr, vs = np.concatenate(probs), np.concatenate(values)
+    print(f"imagined P(cost): < 0.01 {np.mean(pr < 0.01):.2f}, 0.01-0.99 "
+          f"{np.mean((pr >= 0.01) & (pr <= 0.99)):.2f}, > 0.99 {np.mean(pr > 0.99):.2f}; "
+          f"safety values: min {vs.min():.2f}, median {np.median(vs):.2f}, max {vs.max():.2f} "
+          f"(1 / (1 - gamma_safe) = {1 / (1 - cfg.critic.safety_gamma):.1f})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path)
-    ap.add_argument("probe", choices=("starts", "model"))
+    ap.add_argument("probe", choices=("starts", "model", "grads"))
     ap.add_argument("--early-fraction", type=float, default=0.5)
     ap.add_argument("--lam", type=float, default=5.0)
     ap.add_argument("--clip", action="store_true")
@@ -229,9 +286,13 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=1)
     ap.add_argument("--model-steps", type=int, default=0,
                     help="starts: first this many model steps at --horizon")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a config override of the agent after loading (model.cost_source=known)")
     a = ap.parse_args()
-    tr = load(a.run)
-    if a.probe == "starts":
+    tr = load(a.run, a.set)
+    if a.probe == "grads":
+        grads(tr)
+    elif a.probe == "starts":
         starts(tr, a.early_fraction, a.lam, a.clip, a.pairs, a.horizon, a.model_steps)
     else:
         model_fit(tr, a.horizon)
