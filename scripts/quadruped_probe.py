@@ -22,7 +22,8 @@ From a CASE run's checkpoint (a copy of it; the run is not touched):
         respect to the policy parameters, their cosine, and how many imagined per-step
         cost probabilities and safety values sit in the saturated ranges.
 
-Every probe takes ``--set KEY=VALUE`` (repeatable): a config override of the loaded agent,
+Every probe takes ``--fresh-policy`` (a newly initialised policy on the checkpoint's
+model and critics) and ``--set KEY=VALUE`` (repeatable): a config override of the loaded agent,
 its parameters left as checkpointed (``model.cost_source=known``: the task's own I(s) in
 imagination).
 
@@ -48,6 +49,7 @@ import case_rl.agents.case.actor as actor_module
 from case_rl.agents.case.agent import known_state_cost
 from case_rl.agents.case.critics import ensemble_values, member_returns
 from case_rl.agents.case.imagination import imagine_ensemble
+from case_rl.core.policy import init_policy
 from case_rl.experiments.evaluate import read_config
 from case_rl.models.dynamics import make_model_optimizer, model_nll, predict_member
 from case_rl.models.training import fit_stats
@@ -57,7 +59,7 @@ from case_rl.training.trainer import Trainer, run_episode
 EPISODE, HINGES, CHUNK = 1000, 16, 50
 
 
-def load(run: Path, overrides=()):
+def load(run: Path, overrides=(), fresh_policy: bool = False):
     root = Path(tempfile.mkdtemp())
     atexit.register(shutil.rmtree, root, True)  # the copy holds the whole replay buffer
     work = root / "run"
@@ -66,6 +68,13 @@ def load(run: Path, overrides=()):
                  tensorboard=False)
     if not checkpoint.maybe_resume(tr):
         raise SystemExit(f"{run}: no checkpoint")
+    if fresh_policy:  # a new policy (as at the run's start) on the checkpoint's model
+        ag = tr.agent
+        policy = init_policy(jax.random.PRNGKey(1), ag.obs_dim, ag.act_dim, ag.cfg.actor)
+        ag.params = eqx.tree_at(lambda p: p.policy, ag.params, policy)
+        ag.opt_states = ag.opt_states._replace(policy=optax.chain(
+            optax.clip_by_global_norm(ag.cfg.actor.grad_clip),
+            optax.adam(ag.cfg.actor.learning_rate)).init(eqx.filter(policy, eqx.is_array)))
     if overrides:  # after resuming (a checkpoint refuses another config): the probe's
         # own settings replace the agent's, its parameters stay the checkpoint's
         tr.agent.cfg = tr.agent.cfg.with_overrides(list(overrides))
@@ -288,8 +297,10 @@ def main() -> None:
                     help="starts: first this many model steps at --horizon")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a config override of the agent after loading (model.cost_source=known)")
+    ap.add_argument("--fresh-policy", action="store_true",
+                    help="replace the checkpoint's policy by a newly initialised one")
     a = ap.parse_args()
-    tr = load(a.run, a.set)
+    tr = load(a.run, a.set, a.fresh_policy)
     if a.probe == "grads":
         grads(tr)
     elif a.probe == "starts":
