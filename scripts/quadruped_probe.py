@@ -46,7 +46,7 @@ import numpy as np
 import optax
 
 import case_rl.agents.case.actor as actor_module
-from case_rl.agents.case.agent import known_state_cost
+from case_rl.agents.case.agent import _clipped_adam, known_state_cost
 from case_rl.agents.case.critics import ensemble_values, member_returns
 from case_rl.agents.case.imagination import imagine_ensemble
 from case_rl.core.policy import init_policy
@@ -72,9 +72,9 @@ def load(run: Path, overrides=(), fresh_policy: bool = False):
         ag = tr.agent
         policy = init_policy(jax.random.PRNGKey(1), ag.obs_dim, ag.act_dim, ag.cfg.actor)
         ag.params = eqx.tree_at(lambda p: p.policy, ag.params, policy)
-        ag.opt_states = ag.opt_states._replace(policy=optax.chain(
-            optax.clip_by_global_norm(ag.cfg.actor.grad_clip),
-            optax.adam(ag.cfg.actor.learning_rate)).init(eqx.filter(policy, eqx.is_array)))
+        opt = _clipped_adam(ag.cfg.actor.learning_rate, ag.cfg.actor.grad_clip)
+        ag.opt_states = ag.opt_states._replace(
+            policy=opt.init(eqx.filter(policy, eqx.is_array)))
     if overrides:  # after resuming (a checkpoint refuses another config): the probe's
         # own settings replace the agent's, its parameters stay the checkpoint's
         tr.agent.cfg = tr.agent.cfg.with_overrides(list(overrides))
