@@ -25,7 +25,8 @@ From a CASE run's checkpoint (a copy of it; the run is not touched):
 Every probe takes ``--fresh-policy`` (a newly initialised policy on the checkpoint's
 model and critics) and ``--set KEY=VALUE`` (repeatable): a config override of the loaded agent,
 its parameters left as checkpointed (``model.cost_source=known``: the task's own I(s) in
-imagination).
+imagination), and ``--smooth-known TAU``: the task's limit as a smooth imagined cost
+sigmoid((max |hinge| - limit) / TAU), so that eq. (3) gets the limit's gradient.
 
 Uses the agent's internals (its fused update and the model's training step): a research
 probe, not an API. Assumes fixed-length 1 000-step episodes (rwrl-quadruped).
@@ -35,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import math
 import shutil
 import tempfile
 from pathlib import Path
@@ -57,6 +59,7 @@ from case_rl.training import checkpoint
 from case_rl.training.trainer import Trainer, run_episode
 
 EPISODE, HINGES, CHUNK = 1000, 16, 50
+HINGE_LIMIT = 0.5 * math.radians(60.0)  # rwrl-quadruped's joint_angle limit at c = 0.5
 
 
 def load(run: Path, overrides=(), fresh_policy: bool = False):
@@ -297,10 +300,17 @@ def main() -> None:
                     help="starts: first this many model steps at --horizon")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a config override of the agent after loading (model.cost_source=known)")
+    ap.add_argument("--smooth-known", type=float, default=None, metavar="TAU",
+                    help="imagined cost sigmoid((max|hinge| - limit) / TAU): the task's own "
+                         "limit, with a gradient (probe only, not a library option)")
     ap.add_argument("--fresh-policy", action="store_true",
                     help="replace the checkpoint's policy by a newly initialised one")
     a = ap.parse_args()
     tr = load(a.run, a.set, a.fresh_policy)
+    if a.smooth_known is not None:
+        tau = a.smooth_known
+        tr.agent.cost_fn = lambda obs: jax.nn.sigmoid(
+            (jnp.max(jnp.abs(obs[..., :HINGES]), -1) - HINGE_LIMIT) / tau)
     if a.probe == "grads":
         grads(tr)
     elif a.probe == "starts":

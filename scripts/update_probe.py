@@ -1,0 +1,92 @@
+"""Is CASE's actor short of updates? More update pairs on a checkpoint's own data.
+
+    python scripts/update_probe.py RUN [--pairs N] [--every K] [--episodes E] [--set KEY=VALUE]
+
+From a copy of RUN's checkpoint (the run is not touched): N more critic / actor+lambda update
+pairs (the agent's own fused update, the model and the replay buffer held fixed), and every K
+pairs E explored episodes without the filter: their return and violations against the
+checkpoint's. If the return climbs on the same data, the run's update budget
+(``train.updates_per_episode``) limits its learning. A research probe, not an API.
+"""
+
+from __future__ import annotations
+
+import argparse
+import atexit
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from case_rl.experiments.evaluate import read_config
+from case_rl.training import checkpoint
+from case_rl.training.trainer import Trainer, run_episode
+
+CHUNK = 50
+
+
+def load(run: Path, overrides=()):
+    root = Path(tempfile.mkdtemp())
+    atexit.register(shutil.rmtree, root, True)  # the copy holds the whole replay buffer
+    shutil.copytree(run, root / "run")
+    tr = Trainer(read_config(root / "run" / "config.json"), root / "run",
+                 show_progress=False, tensorboard=False)
+    if not checkpoint.maybe_resume(tr):
+        raise SystemExit(f"{run}: no checkpoint")
+    if overrides:  # after resuming: the probe's settings, the checkpoint's parameters
+        tr.agent.cfg = tr.agent.cfg.with_overrides(list(overrides))
+    return tr
+
+
+def explore(tr, episodes: int) -> str:
+    rows = []
+    for _ in range(episodes):
+        tr.episode += 1
+        _, st = run_episode(tr.env, tr.agent, tr.episode_seed(), use_filter=False)
+        rows.append(f"{st.episode_return:.0f} / {int(st.episode_cost)} / {st.episode_length}")
+    return ", ".join(rows)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--pairs", type=int, default=1500)
+    ap.add_argument("--every", type=int, default=500)
+    ap.add_argument("--episodes", type=int, default=2)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    a = ap.parse_args()
+    tr = load(a.run, a.set)
+    ag, buf, cfg = tr.agent, tr.buffer, tr.agent.cfg
+    print(f"{a.run}: episode {tr.episode}, lambda {float(ag.params.lagrange):.4f}; "
+          f"return / violations / length per explored episode, no filter")
+    print(f"pairs 0: {explore(tr, a.episodes)}", flush=True)
+    t0, done = time.perf_counter(), 0
+    while done < a.pairs:
+        starts, start_costs = map(jnp.asarray, buf.start_states(
+            CHUNK, cfg.critic.batch_size, safe_only=False, with_costs=True))
+        safe = jnp.asarray(buf.start_states(CHUNK, cfg.actor.batch_size, safe_only=True))
+        ag.key, keys = ag._key_chain(ag.key, 2 * CHUNK)
+        params, copt, popt, info = ag._update_pairs(
+            ag.params, ag.opt_states.critics, ag.opt_states.policy, starts, start_costs,
+            safe, keys.reshape((CHUNK, 2) + keys.shape[1:]), cfg, ag.cost_limit, ag.cost_fn)
+        info = jax.device_get(info)
+        if any(int(v) < CHUNK for k, v in info.items() if k.startswith("nonfinite_")):
+            raise SystemExit(f"update pairs went non-finite after {done}")
+        ag.params = params
+        ag.opt_states = ag.opt_states._replace(critics=copt, policy=popt)
+        done += CHUNK
+        if done % a.every == 0:
+            print(f"pairs {done} ({time.perf_counter() - t0:.0f} s; lambda "
+                  f"{float(ag.params.lagrange):.4f}, imagined reward return "
+                  f"{float(info['reward_return']):.2f}, cost return "
+                  f"{float(info['cost_return']):.2f}): {explore(tr, a.episodes)}", flush=True)
+    print(f"median per pair: {np.nan if not done else (time.perf_counter() - t0) / done:.3f} s "
+          "(episodes included)")
+
+
+if __name__ == "__main__":
+    main()
