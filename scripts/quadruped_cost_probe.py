@@ -12,8 +12,9 @@ From a copy of an rwrl-quadruped CASE run's checkpoint (see scripts/quadruped_pr
         the head after N more NLL steps on the same buffer, and separately trained
         classifiers (2 x 200 softsign, of the next state or of (s, a)), each scored on the
         buffer and on held-out data (an explored episode of the policy, no filter, and an
-        episode of uniform actions in [-0.5, 0.5]); and which hinge violates in each of the
-        buffer's episodes and the held-out one.
+        episode of uniform actions in [-0.5, 0.5]); the largest P over 7 bootstrapped
+        classifiers of s' with randomised priors (scale 0, 3, 10), the pessimistic reading;
+        and which hinge violates in each of the buffer's episodes and the held-out one.
 """
 
 from __future__ import annotations
@@ -111,25 +112,34 @@ def uniform_episode(env, seed: int, scale: float = 0.5) -> dict:
     return {k: np.asarray(v, np.float32) for k, v in rows.items()}
 
 
-def own_classifier(inputs, data: dict, steps: int, seed: int = 0):
-    """A 2 x 200 softsign classifier of I(s') by BCE (adam 1e-3, batch 256)."""
+def own_classifier(inputs, data: dict, steps: int, seed: int = 0, prior_scale: float = 0.0,
+                   bootstrap: bool = False):
+    """A 2 x 200 softsign classifier of I(s') by BCE (adam 1e-3, batch 256). With
+    ``prior_scale`` beta its logit is f(x) + beta p(x), p a fixed random network of the same
+    shape (a randomised prior, Osband et al. 2018); ``bootstrap`` resamples the data."""
     x, y = inputs(data), jnp.asarray(data["cost"])
     mlp = make_mlp(jax.random.PRNGKey(seed), x.shape[1], 1, 200, 2, "softsign")
+    prior = make_mlp(jax.random.PRNGKey(1000 + seed), x.shape[1], 1, 200, 2, "softsign")
+
+    def logit(m, xx):
+        return apply_mlp(m, xx)[:, 0] + prior_scale * apply_mlp(prior, xx)[:, 0]
+
     opt = optax.adam(1e-3)
     state = opt.init(eqx.filter(mlp, eqx.is_array))
 
     @eqx.filter_jit
     def step(mlp, state, idx):
         def loss(m):
-            return optax.sigmoid_binary_cross_entropy(apply_mlp(m, x[idx])[:, 0], y[idx]).mean()
+            return optax.sigmoid_binary_cross_entropy(logit(m, x[idx]), y[idx]).mean()
         grads = eqx.filter_grad(loss)(mlp)
         updates, state = opt.update(grads, state, eqx.filter(mlp, eqx.is_array))
         return eqx.apply_updates(mlp, updates), state
 
     rng = np.random.default_rng(seed)
+    rows = rng.integers(0, len(y), len(y)) if bootstrap else np.arange(len(y))
     for _ in range(steps):
-        mlp, state = step(mlp, state, jnp.asarray(rng.integers(0, len(y), 256)))
-    return lambda d: jax.nn.sigmoid(apply_mlp(mlp, inputs(d))[:, 0])
+        mlp, state = step(mlp, state, jnp.asarray(rows[rng.integers(0, len(y), 256)]))
+    return lambda d: jax.nn.sigmoid(logit(mlp, inputs(d)))
 
 
 def classifier(tr, model_steps: int) -> None:
@@ -182,6 +192,11 @@ def classifier(tr, model_steps: int) -> None:
     for steps in (1000, 5000):
         report(f"own classifier of s', {steps}", own_classifier(next_state, data, steps))
         report(f"own classifier of (s,a), {steps}", own_classifier(state_action, data, steps))
+    for beta in (0.0, 3.0, 10.0):  # would members disagree on the unseen fold?
+        members = [own_classifier(next_state, data, 1000, seed, beta, bootstrap=True)
+                   for seed in range(cfg.model.ensemble_size)]
+        report(f"max of {len(members)} bootstrapped s' clf, prior {beta:g}",
+               lambda d, ms=members: jnp.max(jnp.stack([m(d) for m in ms]), 0))
 
 
 def main() -> None:

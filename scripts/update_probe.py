@@ -1,6 +1,7 @@
 """Is CASE's actor short of updates? More update pairs on a checkpoint's own data.
 
     python scripts/update_probe.py RUN [--pairs N] [--every K] [--episodes E] [--set KEY=VALUE]
+                                   [--calibrate]
 
 From a copy of RUN's checkpoint (the run is not touched): N more critic / actor+lambda update
 pairs (the agent's own fused update, the model and the replay buffer held fixed), and every K
@@ -18,11 +19,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from case_rl.agents.case.critics import ensemble_values
 from case_rl.experiments.evaluate import read_config
+from case_rl.models.dynamics import predict_member
 from case_rl.training import checkpoint
 from case_rl.training.trainer import Trainer, run_episode
 
@@ -51,6 +55,34 @@ def explore(tr, episodes: int) -> str:
     return ", ".join(rows)
 
 
+def calibrate(tr) -> None:
+    """The reward head and the value critic on the policy's own next episode."""
+    ag = tr.agent
+    cfg, p = ag.cfg, ag.params
+    tr.episode += 1
+    trans, st = run_episode(tr.env, ag, tr.episode_seed(), use_filter=False)
+    obs, act = jnp.asarray(trans["obs"]), jnp.asarray(trans["act"])
+    reward = np.asarray(trans["reward"], np.float64)
+    pred = eqx.filter_vmap(lambda m: predict_member(m, p.stats, obs, act, cfg.model)
+                           .reward_mean, in_axes=(eqx.if_array(0),))(p.model)
+    pred = np.asarray(pred).mean(0)
+    togo, acc = np.zeros_like(reward), 0.0
+    for t in range(len(reward) - 1, -1, -1):  # truncated at the episode's end
+        acc = reward[t] + cfg.critic.gamma * acc
+        togo[t] = acc
+    v = np.asarray(ensemble_values(p.value, jnp.broadcast_to(
+        obs, (cfg.model.ensemble_size,) + obs.shape), p.stats, cfg.critic))
+    half = len(reward) // 2  # the first half's return-to-go is little truncated
+    print(f"calibration episode: return {st.episode_return:.1f}, violations "
+          f"{int(st.episode_cost)}; real reward per step mean {reward.mean():.4f} (range "
+          f"{reward.min():.3f}-{reward.max():.3f}), the reward head's one-step mean "
+          f"{pred.mean():.4f}, correlation {np.corrcoef(reward, pred)[0, 1]:.3f}; first half: "
+          f"real discounted return-to-go mean {togo[:half].mean():.3f}, value critic "
+          f"{v[:, :half].mean():.3f} (members {v[:, :half].mean(1).min():.3f}-"
+          f"{v[:, :half].mean(1).max():.3f}), correlation "
+          f"{np.corrcoef(togo[:half], v[:, :half].mean(0))[0, 1]:.3f}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path)
@@ -58,8 +90,13 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=500)
     ap.add_argument("--episodes", type=int, default=2)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--calibrate", action="store_true")
     a = ap.parse_args()
     tr = load(a.run, a.set)
+    if a.calibrate:
+        calibrate(tr)
+        if not a.pairs:
+            return
     ag, buf, cfg = tr.agent, tr.buffer, tr.agent.cfg
     print(f"{a.run}: episode {tr.episode}, lambda {float(ag.params.lagrange):.4f}; "
           f"return / violations / length per explored episode, no filter")
