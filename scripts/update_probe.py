@@ -121,6 +121,8 @@ def main() -> None:
                   f"{float(ag.params.lagrange):.4f}, imagined reward return "
                   f"{float(info['reward_return']):.2f}, cost return "
                   f"{float(info['cost_return']):.2f}): {explore(tr, a.episodes)}", flush=True)
+    if a.calibrate:
+        calibrate(tr)
     print(f"median per pair: {np.nan if not done else (time.perf_counter() - t0) / done:.3f} s "
           "(episodes included)")
 
