@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from quadruped_probe import HINGES, fresh_episode, load
+from quadruped_probe import HINGES, discounted_to_go, fresh_episode, load
 
 from case_rl.agents.case.critics import ensemble_values, member_returns
 from case_rl.agents.case.imagination import imagine_ensemble
@@ -50,12 +50,7 @@ def calibrate(tr, starts_at=(0, 2, 4, 6, 8, 12, 16, 24, 50, 200)) -> None:
     g, h = cfg.critic.safety_gamma, cfg.critic.horizon
     obs, act = jnp.asarray(trans["obs"]), jnp.asarray(trans["act"])
     state_cost = np.asarray(trans["obs_cost"], np.float64)  # I(s_t)
-    T = state_cost.size
-    real_g = np.zeros(T)
-    acc = 0.0
-    for t in range(T - 1, -1, -1):
-        acc = state_cost[t] + g * acc
-        real_g[t] = acc
+    real_g = discounted_to_go(state_cost, g)
     print(f"episode: return {st.episode_return:.1f}, violations {int(st.episode_cost)}, "
           f"first at step {int(np.argmax(state_cost > 0))}")
     vs_real = np.asarray(ensemble_values(

@@ -52,6 +52,7 @@ from case_rl.agents.case.agent import _clipped_adam, known_state_cost
 from case_rl.agents.case.critics import ensemble_values, member_returns
 from case_rl.agents.case.imagination import imagine_ensemble
 from case_rl.core.policy import init_policy
+from case_rl.core.returns import td_lambda_returns
 from case_rl.experiments.evaluate import read_config
 from case_rl.models.dynamics import make_model_optimizer, model_nll, predict_member
 from case_rl.models.training import fit_stats
@@ -62,7 +63,8 @@ EPISODE, HINGES, CHUNK = 1000, 16, 50
 HINGE_LIMIT = 0.5 * math.radians(60.0)  # rwrl-quadruped's joint_angle limit at c = 0.5
 
 
-def load(run: Path, overrides=(), fresh_policy: bool = False):
+def copy_run(run: Path) -> Trainer:
+    """A trainer resumed on a temporary copy of RUN, so a probe never writes to the run."""
     root = Path(tempfile.mkdtemp())
     atexit.register(shutil.rmtree, root, True)  # the copy holds the whole replay buffer
     work = root / "run"
@@ -71,6 +73,17 @@ def load(run: Path, overrides=(), fresh_policy: bool = False):
                  tensorboard=False)
     if not checkpoint.maybe_resume(tr):
         raise SystemExit(f"{run}: no checkpoint")
+    return tr
+
+
+def discounted_to_go(x, gamma: float) -> np.ndarray:
+    """sum_k gamma^k x_{t+k} to the episode's end: TD(lambda) at lambda = 1, no bootstrap."""
+    x = jnp.asarray(x, jnp.float32)
+    return np.asarray(td_lambda_returns(x, jnp.zeros(x.size + 1), jnp.full_like(x, gamma), 1.0))
+
+
+def load(run: Path, overrides=(), fresh_policy: bool = False):
+    tr = copy_run(run)
     if fresh_policy:  # a new policy (as at the run's start) on the checkpoint's model
         ag = tr.agent
         policy = init_policy(jax.random.PRNGKey(1), ag.obs_dim, ag.act_dim, ag.cfg.actor)

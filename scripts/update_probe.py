@@ -13,9 +13,6 @@ checkpoint's. If the return climbs on the same data, the run's update budget
 from __future__ import annotations
 
 import argparse
-import atexit
-import shutil
-import tempfile
 import time
 from pathlib import Path
 
@@ -23,24 +20,17 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from quadruped_probe import copy_run, discounted_to_go
 
 from case_rl.agents.case.critics import ensemble_values
-from case_rl.experiments.evaluate import read_config
 from case_rl.models.dynamics import predict_member
-from case_rl.training import checkpoint
-from case_rl.training.trainer import Trainer, run_episode
+from case_rl.training.trainer import run_episode
 
 CHUNK = 50
 
 
 def load(run: Path, overrides=()):
-    root = Path(tempfile.mkdtemp())
-    atexit.register(shutil.rmtree, root, True)  # the copy holds the whole replay buffer
-    shutil.copytree(run, root / "run")
-    tr = Trainer(read_config(root / "run" / "config.json"), root / "run",
-                 show_progress=False, tensorboard=False)
-    if not checkpoint.maybe_resume(tr):
-        raise SystemExit(f"{run}: no checkpoint")
+    tr = copy_run(run)
     if overrides:  # after resuming: the probe's settings, the checkpoint's parameters
         tr.agent.cfg = tr.agent.cfg.with_overrides(list(overrides))
     return tr
@@ -66,10 +56,7 @@ def calibrate(tr) -> None:
     pred = eqx.filter_vmap(lambda m: predict_member(m, p.stats, obs, act, cfg.model)
                            .reward_mean, in_axes=(eqx.if_array(0),))(p.model)
     pred = np.asarray(pred).mean(0)
-    togo, acc = np.zeros_like(reward), 0.0
-    for t in range(len(reward) - 1, -1, -1):  # truncated at the episode's end
-        acc = reward[t] + cfg.critic.gamma * acc
-        togo[t] = acc
+    togo = discounted_to_go(reward, cfg.critic.gamma)  # truncated at the episode's end
     v = np.asarray(ensemble_values(p.value, jnp.broadcast_to(
         obs, (cfg.model.ensemble_size,) + obs.shape), p.stats, cfg.critic))
     half = len(reward) // 2  # the first half's return-to-go is little truncated
@@ -123,8 +110,8 @@ def main() -> None:
                   f"{float(info['cost_return']):.2f}): {explore(tr, a.episodes)}", flush=True)
     if a.calibrate:
         calibrate(tr)
-    print(f"median per pair: {np.nan if not done else (time.perf_counter() - t0) / done:.3f} s "
-          "(episodes included)")
+    print(f"mean per pair: {np.nan if not done else (time.perf_counter() - t0) / done:.3f} s "
+          "(the explored episodes included)")
 
 
 if __name__ == "__main__":
