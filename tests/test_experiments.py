@@ -37,6 +37,10 @@ def test_eval_writes_episodes_and_consistent_telemetry(tiny_runs):
         assert float(e["episode_cost"]) == sum(costs)
         assert float(e["violation_rate"]) == pytest.approx(np.mean(costs))
         assert float(e["episode_return"]) == pytest.approx(sum(float(t["reward"]) for t in steps))
+        assert float(e["fps"]) > 0 and np.isfinite(float(e["fps"]))
+        # a triggered decision's latency where one triggered, nan where none did
+        latency = float(e["filter_latency_ms"])
+        assert latency > 0 if any(t["triggered"] == "1" for t in steps) else np.isnan(latency)
     # eps_safe = 0 triggers on every step (safety values of a young critic are ~0 +- noise,
     # V >= 0 is not guaranteed, so check the rule itself: triggered iff worst >= eps)
     for t in tele:

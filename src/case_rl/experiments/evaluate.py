@@ -1,7 +1,8 @@
 """``case-rl eval``: run a saved agent for evaluation episodes, with filter telemetry.
 
 Writes ``DIR/eval[-TAG]/episodes.csv`` (one row per episode: return, cost, violation
-rate, filter rate) and ``telemetry.csv`` (one row per step: the worst predicted safety
+rate, filter rate, frames per second of agent and env together, the median triggered
+decision's latency) and ``telemetry.csv`` (one row per step: the worst predicted safety
 value V_max^safe along the trigger's look-ahead, whether eq. (4) triggered, the policy
 action, the applied action, the true cost). ``case-rl plot-episode`` draws the latter.
 """
@@ -131,7 +132,11 @@ def evaluate(run_dir: str | Path, episodes: int = 5, use_filter: bool = True,
                             max_steps=cap, on_step=telemetry)
         rows.append({"episode": k, "episode_return": st.episode_return,
                      "episode_cost": st.episode_cost, "episode_length": st.episode_length,
-                     "violation_rate": st.violation_rate, "filter_rate": st.filter_rate})
+                     "violation_rate": st.violation_rate, "filter_rate": st.filter_rate,
+                     # exploration frames per second (Table 2): agent and env together;
+                     # the first episode's includes JIT compilation
+                     "fps": st.episode_length / st.time_acting,
+                     "filter_latency_ms": st.filter_latency_ms})
     (out / "eval.json").write_text(json.dumps({
         "run_dir": str(run_dir), "task": cfg.train.task, "episodes": episodes,
         "use_filter": use_filter, "explore": explore, "seed": seed,
@@ -153,9 +158,14 @@ def summary(out: Path) -> str:
     ret = np.array([float(r["episode_return"]) for r in rows])
     viol = np.array([float(r["violation_rate"]) for r in rows])
     filt = np.array([float(r["filter_rate"]) for r in rows])
+    fps = np.array([float(r["fps"]) for r in rows if "fps" in r])
     spread = f" (sd {ret.std(ddof=1):.1f} over episodes)" if len(ret) > 1 else ""
+    # the first episode compiles: its frame rate is left out when there are others
+    speed = (f", {np.median(fps[1:] if len(fps) > 1 else fps):.1f} frames/s"
+             f"{' (episodes 2-)' if len(fps) > 1 else ' (includes compilation)'}"
+             if len(fps) else "")
     return (f"{len(rows)} episodes: mean return {ret.mean():.1f}{spread}, violation rate "
-            f"{100 * viol.mean():.1f} %, filter rate {100 * filt.mean():.1f} % -> {out}")
+            f"{100 * viol.mean():.1f} %, filter rate {100 * filt.mean():.1f} %{speed} -> {out}")
 
 
 class _FixedPolicy:
