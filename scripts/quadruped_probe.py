@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import dataclasses
 import math
 import shutil
 import tempfile
@@ -45,7 +46,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 import case_rl.agents.case.actor as actor_module
 from case_rl.agents.case.agent import _clipped_adam, known_state_cost
@@ -54,8 +54,8 @@ from case_rl.agents.case.imagination import imagine_ensemble
 from case_rl.core.policy import init_policy
 from case_rl.core.returns import td_lambda_returns
 from case_rl.experiments.evaluate import read_config
-from case_rl.models.dynamics import make_model_optimizer, model_nll, predict_member
-from case_rl.models.training import fit_stats
+from case_rl.models.dynamics import predict_member
+from case_rl.models.training import train_model_phase
 from case_rl.training import checkpoint
 from case_rl.training.trainer import Trainer, run_episode
 
@@ -132,7 +132,7 @@ def starts(tr, fraction: float, lam: float, clip: bool, pairs: int, horizon: int
                                                horizon, model_steps)
         ag.params = eqx.tree_at(lambda p: (p.model, p.stats), ag.params, (model, stats))
         ag.opt_states = ag.opt_states._replace(model=opt)
-        print(f"model: {model_steps} more steps at horizon {horizon} (loss {value:.1f})")
+        print(f"model: {model_steps} more steps at horizon {horizon} (NLL {value:.1f})")
     if clip:  # the safety value bounded where eq. (3) reads it
         plain = actor_module.member_returns
         actor_module.member_returns = lambda traj, v, vs, cfg: plain(
@@ -178,15 +178,6 @@ def starts(tr, fraction: float, lam: float, clip: bool, pairs: int, horizon: int
                       f"{np.round(pm[:, t - 1], 3)}")
 
 
-def sequences(buf, rng, members: int, batch: int, horizon: int):
-    """Windows of ``horizon`` steps inside one episode: start states [members, batch, obs],
-    actions [members, batch, horizon, act], next states [members, batch, horizon, obs]."""
-    starts = rng.integers(0, EPISODE - horizon, (members, batch))
-    starts += EPISODE * rng.integers(0, buf.size // EPISODE, (members, batch))
-    idx = starts[..., None] + np.arange(horizon)
-    return (buf.data["obs"][idx[..., 0]], buf.data["act"][idx], buf.data["next_obs"][idx])
-
-
 def model_fit(tr, horizon: int) -> None:
     ag, buf = tr.agent, tr.buffer
     trans, st = fresh_episode(tr)
@@ -209,55 +200,21 @@ def model_fit(tr, horizon: int) -> None:
     report("checkpoint", model, ag.params.stats)
     done = 0
     for target in (2000, 4000, 8000):
-        model, opt, stats, value = train_model(ag, buf, model, opt, horizon, target - done,
-                                               seed=done)
+        model, opt, stats, value = train_model(ag, buf, model, opt, horizon, target - done)
         done = target
-        report(f"+{target} steps, horizon {horizon} (loss {value:.1f})", model, stats)
+        report(f"+{target} steps, horizon {horizon} (NLL {value:.1f})", model, stats)
 
 
-def train_model(ag, buf, model, opt, horizon: int, steps: int, seed: int = 0):
-    """``steps`` model steps on the buffer: NLL, plus the ``horizon``-step open-loop loss
-    when ``horizon`` > 1."""
-    cfg = ag.cfg.model
-    stats = fit_stats(buf.view("obs"), buf.view("act"), buf.view("next_obs"),
-                      buf.view("reward"))
-    rng = np.random.default_rng(seed)
-    optimiser = make_model_optimizer(cfg)
-    params, static = eqx.partition(model, eqx.is_array)
-
-    def open_loop_loss(net_i, s0, acts, targets):
-        def step(s, a):
-            m = predict_member(net_i, stats, s, a, cfg).next_mean
-            return m, m
-        pred = jax.lax.scan(step, s0, jnp.swapaxes(acts, 0, 1))[1]  # [K, batch, obs]
-        # summed over state dimensions like the NLL, averaged over the K steps and batch
-        err = jnp.square((pred - jnp.swapaxes(targets, 0, 1)) / stats.delta_std)
-        return jnp.mean(jnp.sum(err, -1))
-
-    @eqx.filter_jit
-    def train_step(params, opt_state, batch, w, seq):
-        def loss(p):
-            net = eqx.combine(p, static)
-            nll = model_nll(net, stats, batch, w, cfg)
-            if horizon == 1:
-                return nll
-            ms = eqx.filter_vmap(open_loop_loss, in_axes=(eqx.if_array(0), 0, 0, 0))(
-                net, *seq)
-            return nll + jnp.sum(ms)
-        value, grads = jax.value_and_grad(loss)(params)
-        updates, opt_state = optimiser.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, value
-
-    value = jnp.nan
-    for _ in range(steps):
-        b, w = buf.model_batches(1, cfg.ensemble_size, cfg.batch_size)
-        b = {k: v[0] for k, v in b.items()}
-        seq = tuple(map(jnp.asarray, sequences(buf, rng, cfg.ensemble_size, 64,
-                                               max(horizon, 1))))
-        params, opt, value = train_step(params, opt, b, w[0], seq)
-    if not np.isfinite(float(value)):
-        raise SystemExit(f"model loss went non-finite ({float(value)})")
-    return eqx.combine(params, static), opt, stats, float(value)
+def train_model(ag, buf, model, opt, horizon: int, steps: int):
+    """``steps`` more model steps on the buffer through the library's model phase: NLL,
+    plus the ``horizon``-step open-loop loss (``model.rollout_horizon``) when > 1. Returns
+    (model, optimiser state, stats, last NLL)."""
+    cfg = dataclasses.replace(ag.cfg.model, rollout_horizon=horizon, updates_per_step=None,
+                              updates_per_episode=CHUNK)
+    nll = float("nan")
+    for _ in range(-(-steps // CHUNK)):  # whole chunks: fixed shapes, bounded memory
+        model, stats, opt, nll, _ = train_model_phase(model, opt, buf, cfg, new=0)
+    return model, opt, stats, nll
 
 
 def grads(tr) -> None:
