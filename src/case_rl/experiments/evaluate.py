@@ -16,12 +16,11 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
-from case_rl.agents.base import NO_SAFETY
 from case_rl.algos import build_agent, config_from_dict
 from case_rl.config import ConfigError
 from case_rl.envs import get_spec, make
 from case_rl.errors import InputError, RunFilesError
-from case_rl.training.trainer import run_episode
+from case_rl.training.trainer import UniformPolicy, run_episode
 
 
 def read_config(path: Path):
@@ -168,22 +167,6 @@ def summary(out: Path) -> str:
             f"{100 * viol.mean():.1f} %, filter rate {100 * filt.mean():.1f} %{speed} -> {out}")
 
 
-class _FixedPolicy:
-    """Uniform random actions in [-1, 1] (or every component held at ``constant``): the
-    reference a learner's return and violations are read against."""
-
-    def __init__(self, act_dim: int, seed: int, constant: float | None):
-        self.rng, self.act_dim, self.constant = np.random.default_rng(seed), act_dim, constant
-
-    def begin_episode(self) -> None:
-        pass
-
-    def act(self, obs, explore=True, use_filter=True):
-        a = (self.rng.uniform(-1, 1, self.act_dim) if self.constant is None
-             else np.full(self.act_dim, self.constant))
-        return a, a, NO_SAFETY
-
-
 def random_policy(task: str, episodes: int = 5, seed: int = 100,
                   constant: float | None = None) -> list:
     """EpisodeStats of ``episodes`` episodes (starts from ``seed + k``) of a uniform random
@@ -200,7 +183,7 @@ def random_policy(task: str, episodes: int = 5, seed: int = 100,
     out = []
     for k in range(episodes):
         c = None if constant is None else (constant if k % 2 == 0 else -constant)
-        policy = _FixedPolicy(act_dim, seed + k, c)
+        policy = UniformPolicy(act_dim, seed + k, c)
         out.append(run_episode(env, policy, seed + k,
                                max_steps=get_spec(task).episode_steps)[1])
     return out

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from case_rl.agents.base import NO_SAFETY
 from case_rl.algos import build_agent
 from case_rl.config import Config, ConfigError
 from case_rl.data.replay import FIELDS, ReplayBuffer
@@ -51,6 +52,23 @@ def resident_mb() -> float:
     except (OSError, ValueError, IndexError):
         pass
     return float("nan")
+
+
+class UniformPolicy:
+    """Uniform random actions in [-1, 1] (or every component held at ``constant``): the
+    reference a learner's return and violations are read against, and the seed episodes
+    of ``train.random_steps``."""
+
+    def __init__(self, act_dim: int, seed: int, constant: float | None = None):
+        self.rng, self.act_dim, self.constant = np.random.default_rng(seed), act_dim, constant
+
+    def begin_episode(self) -> None:
+        pass
+
+    def act(self, obs, explore=True, use_filter=True):
+        a = (self.rng.uniform(-1, 1, self.act_dim) if self.constant is None
+             else np.full(self.act_dim, self.constant))
+        return a, a, NO_SAFETY
 
 
 @dataclass
@@ -168,7 +186,7 @@ class Trainer:
         if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
             raise EnvError(f"task {cfg.train.task!r} has action box [{act_space.low}, "
                              f"{act_space.high}]; case-rl needs a [-1, 1] box (rescale the env)")
-        act_dim = act_space.shape[0]
+        act_dim = self.agent_act_dim = act_space.shape[0]
         self.agent = agent if agent is not None else build_agent(cfg, obs_dim, act_dim,
                                                                  self.spec)
         self.buffer = ReplayBuffer(cfg.train.buffer_capacity, obs_dim, act_dim,
@@ -256,7 +274,12 @@ class Trainer:
         t0 = time.perf_counter()
         use_filter = self.agent.safety_active(self.episode)
         cap = self.cfg.train.max_episode_steps or self.spec.episode_steps
-        transitions, stats = run_episode(self.env, self.agent, self.episode_seed(),
+        # seed episodes (train.random_steps, model-based methods): uniform actions, so the
+        # model's first data spans the action box, not only the young policy's small actions
+        seeding = self.env_steps < getattr(self.cfg.train, "random_steps", 0)
+        actor = (UniformPolicy(self.agent_act_dim, [self.episode_seed(), 1]) if seeding
+                 else self.agent)
+        transitions, stats = run_episode(self.env, actor, self.episode_seed(),
                                          use_filter=use_filter, max_steps=cap)
         self.buffer.add_episode(transitions)
         self.episode += 1

@@ -1,0 +1,33 @@
+"""``train.random_steps``: the first episodes act uniformly over the action box (seed data
+for the model), whole episodes, then pi_theta takes over."""
+
+import numpy as np
+import pytest
+from conftest import TINY
+
+from case_rl.agents.case.config import CASEConfig
+from case_rl.config import ConfigError
+from case_rl.training.trainer import Trainer
+
+
+def test_seed_episodes_span_the_action_box_then_the_policy_acts(tmp_path):
+    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=240", "train.random_steps=60"])
+    tr = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
+    tr.train()
+    buf = tr.buffer
+    act, ep = buf.view("act"), buf.episode[:buf.size]
+    starts = {e: int(np.argmax(ep == e)) for e in np.unique(ep)}  # first row of each episode
+    seeded = [e for e, row in starts.items() if row < 60]
+    later = [e for e, row in starts.items() if row >= 60]
+    assert seeded and later, (starts, "the run must have episodes on both sides of 60 steps")
+    for e in seeded:  # uniform on [-1, 1]: mean |a| 0.5 (whole episodes, also past step 60)
+        a = np.abs(act[ep == e])
+        assert a.mean() > 0.35 and a.max() > 0.8, (e, a.mean(), a.max())
+    # the young tanh-Gaussian policy (std ~0.14 at initialisation) acts near its mean
+    young = np.abs(act[np.isin(ep, later)])
+    assert young.mean() < 0.3, young.mean()
+
+
+def test_negative_random_steps_is_refused():
+    with pytest.raises(ConfigError, match="train.random_steps must be >= 0"):
+        CASEConfig().with_overrides(["train.random_steps=-1"]).validate()
