@@ -48,9 +48,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import case_rl.agents.case.actor as actor_module
-from case_rl.agents.case.agent import _clipped_adam, known_state_cost
+from case_rl.agents.case.agent import known_state_cost
 from case_rl.agents.case.critics import ensemble_values, member_returns
 from case_rl.agents.case.imagination import imagine_ensemble
+from case_rl.agents.case.update import _clipped_adam
 from case_rl.core.policy import init_policy
 from case_rl.core.returns import td_lambda_returns
 from case_rl.experiments.evaluate import read_config

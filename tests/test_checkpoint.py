@@ -50,11 +50,28 @@ DETERMINISTIC = ["episode", "env_steps", "episode_return", "episode_cost", "viol
                  "safety_loss"]
 
 
+STEPS = 600
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    """The uninterrupted run of each algorithm, made once and compared by every kill test
+    (they share the seed and settings, so it is the same run)."""
+    made = {}
+
+    def get(algo: str) -> Path:
+        if algo not in made:
+            made[algo] = tmp_path_factory.mktemp(f"full-{algo}") / "run"
+            subprocess.run(_cmd(made[algo], STEPS, algo=algo), check=True, timeout=600)
+        return made[algo]
+
+    return get
+
+
 @pytest.mark.parametrize("algo", list(KILL_SETS))
-def test_sigkill_then_resume_matches_uninterrupted(tmp_path, algo):
-    steps = 600
-    full, killed = tmp_path / "full", tmp_path / "killed"
-    subprocess.run(_cmd(full, steps, algo=algo), check=True, timeout=600)
+def test_sigkill_then_resume_matches_uninterrupted(tmp_path, algo, full_run):
+    steps = STEPS
+    full, killed = full_run(algo), tmp_path / "killed"
     proc = subprocess.Popen(_cmd(killed, steps, algo=algo))
     deadline = time.time() + 300
     while time.time() < deadline:  # kill once a checkpoint beyond episode 2 exists
@@ -80,12 +97,12 @@ def _resume_and_compare(full: Path, interrupted: Path, steps: int) -> None:
 
 
 @pytest.mark.parametrize("after_rows, extra_delay", [(2, 0.0), (3, 0.7)])
-def test_ctrl_c_then_resume_matches_uninterrupted(tmp_path, after_rows, extra_delay):
+def test_ctrl_c_then_resume_matches_uninterrupted(tmp_path, after_rows, extra_delay,
+                                                  full_run):
     """Ctrl-C (SIGINT) during a run, acting or updating: the episode finishes, its row is
     written, the checkpoint is at that boundary, and the resumed run equals a full one."""
-    steps = 600
-    full, stopped = tmp_path / "full", tmp_path / "stopped"
-    subprocess.run(_cmd(full, steps), check=True, timeout=600)
+    steps = STEPS
+    full, stopped = full_run("case"), tmp_path / "stopped"
     proc = subprocess.Popen(_cmd(stopped, steps), stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
     while time.time() < deadline:

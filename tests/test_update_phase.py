@@ -9,7 +9,8 @@ from conftest import TINY
 from jax._src import dispatch, monitoring
 
 from case_rl.agents.case import CASEConfig
-from case_rl.agents.case.agent import CASEAgent, actor_step, critic_step, key_chain, update_pairs
+from case_rl.agents.case.agent import CASEAgent
+from case_rl.agents.case.update import actor_step, critic_step, key_chain, update_pairs
 from case_rl.training.trainer import Trainer
 
 SMALL = ["model.ensemble_size=3", "model.hidden_units=32", "critic.hidden_units=32",
@@ -105,7 +106,7 @@ def test_decision_follows_a_changed_eps_safe():
 
 
 def test_update_chunks_keep_the_rate_over_episodes_of_any_length():
-    from case_rl.agents.case.agent import UPDATE_CHUNK, update_chunks
+    from case_rl.agents.case.update import UPDATE_CHUNK, update_chunks
 
     assert UPDATE_CHUNK == 25
     per_episode = CASEConfig().train

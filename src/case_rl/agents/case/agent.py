@@ -1,37 +1,41 @@
 """The CASE agent: ``act`` (policy + safety filter) and ``update`` (model, critics, actor, lambda).
 
 A thin class holds the state and calls one jitted function per step; every learner part
-is a pure function in its own module (dynamics, critics, actor, safety_filter).
+is a pure function in its own module (dynamics, critics, actor, update, safety_filter).
 """
 
 from __future__ import annotations
 
 import time
-from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from case_rl.agents.base import check_observation
-from case_rl.agents.case.actor import actor_loss, lagrange_update
 from case_rl.agents.case.config import CASEConfig
 from case_rl.agents.case.critics import (
     critic_inputs,
-    critic_loss,
-    critic_targets,
-    ensemble_values,
     init_critic_ensemble,
 )
-from case_rl.agents.case.imagination import imagine_ensemble, random_action_branches
 from case_rl.agents.case.safety_filter import FilterFns, FilterResult, safety_filter
+from case_rl.agents.case.update import (
+    CASEParams,
+    OptStates,
+    _clipped_adam,
+    actor_step,
+    check_finite,
+    critic_step,
+    key_chain,
+    update_chunks,
+    update_pairs,
+)
 from case_rl.config import ConfigError
-from case_rl.core.checks import SATURATED, all_finite
-from case_rl.core.policy import init_policy, policy_mean_action, policy_pre_tanh_mean, policy_sample
+from case_rl.core.checks import all_finite
+from case_rl.core.policy import init_policy, policy_mean_action, policy_sample
 from case_rl.data.replay import ReplayBuffer
-from case_rl.errors import SafetyFilterError, TrainingDivergedError, filter_failure_message
+from case_rl.errors import SafetyFilterError, filter_failure_message
 from case_rl.models.dynamics import (
     identity_stats,
     init_model,
@@ -40,29 +44,8 @@ from case_rl.models.dynamics import (
     predict_member,
     predict_next_mean,
 )
-from case_rl.models.networks import apply_mlp, polyak_update
-from case_rl.models.training import data_scale_hint, owed_chunks, train_model_phase
-
-
-class CASEParams(eqx.Module):
-    policy: eqx.nn.MLP
-    model: eqx.nn.MLP  # stacked ensemble
-    value: eqx.nn.MLP  # stacked ensemble
-    safety: eqx.nn.MLP  # stacked ensemble
-    value_target: eqx.nn.MLP
-    safety_target: eqx.nn.MLP
-    stats: tuple  # ModelStats
-    lagrange: jnp.ndarray
-
-
-class OptStates(NamedTuple):
-    model: optax.OptState
-    critics: optax.OptState
-    policy: optax.OptState
-
-
-def _clipped_adam(lr: float, clip: float):
-    return optax.chain(optax.clip_by_global_norm(clip), optax.adam(lr))
+from case_rl.models.networks import apply_mlp
+from case_rl.models.training import data_scale_hint, train_model_phase
 
 
 def filter_fns(params: CASEParams, cfg: CASEConfig) -> FilterFns:
@@ -97,109 +80,6 @@ def act_step(params: CASEParams, obs, key, cfg: CASEConfig, eps_safe: float, exp
     return result, a_t
 
 
-def critic_step(params: CASEParams, opt_state, starts, start_costs, key, cfg: CASEConfig,
-                cost_fn=None):
-    """One critic update: imagine from real states, TD(lambda) targets, regress, Polyak.
-    ``cost_fn``: the task's I(s) when ``model.cost_source=known``, else None (cost head)."""
-    if cfg.critic.random_action_starts > 0:
-        key, sub = jax.random.split(key)
-        starts, start_costs = random_action_branches(
-            params.model, params.stats, starts, start_costs, sub, cfg.filter.plan_steps,
-            cfg.critic.random_action_starts, cfg.model, cost_fn)
-    traj = imagine_ensemble(params.policy, params.model, params.stats, starts, key,
-                            cfg.critic.horizon, cfg.actor, cfg.model, start_costs, cost_fn)
-    returns, cost_returns = critic_targets(traj, params.value_target, params.safety_target,
-                                           params.stats, cfg.critic)
-    critics = (params.value, params.safety)
-    states = jax.lax.stop_gradient(traj.states)
-    (loss, (v_loss, s_loss)), grads = eqx.filter_value_and_grad(critic_loss, has_aux=True)(
-        critics, states, returns, cost_returns, params.stats, cfg.critic)
-    opt = _clipped_adam(cfg.critic.learning_rate, cfg.critic.grad_clip)
-    updates, opt_state = opt.update(grads, opt_state, eqx.filter(critics, eqx.is_array))
-    value, safety = eqx.apply_updates(critics, updates)
-    params = eqx.tree_at(
-        lambda p: (p.value, p.safety, p.value_target, p.safety_target), params,
-        (value, safety, polyak_update(params.value_target, value, cfg.critic.polyak),
-         polyak_update(params.safety_target, safety, cfg.critic.polyak)))
-    return params, opt_state, {"value_loss": v_loss, "safety_loss": s_loss}
-
-
-def actor_step(params: CASEParams, opt_state, safe_starts, key, cfg: CASEConfig,
-               cost_limit: float, cost_fn=None):
-    """One policy update on eq. (3) and one SGD step on lambda."""
-    others = (params.model, params.value, params.safety, params.stats)
-    (loss, info), grads = eqx.filter_value_and_grad(actor_loss, has_aux=True)(
-        params.policy, others, safe_starts, key, params.lagrange,
-        (cfg.model, cfg.critic, cfg.actor, cost_fn))
-    opt = _clipped_adam(cfg.actor.learning_rate, cfg.actor.grad_clip)
-    updates, opt_state = opt.update(grads, opt_state, eqx.filter(params.policy, eqx.is_array))
-    policy = eqx.apply_updates(params.policy, updates)
-    lagrange = lagrange_update(params.lagrange, info["cost_return"], cost_limit,
-                               cfg.actor.lagrange_lr)
-    params = eqx.tree_at(lambda p: (p.policy, p.lagrange), params, (policy, lagrange))
-    return params, opt_state, info
-
-
-def key_chain(key, n: int):
-    """``n`` subkeys drawn one after another as ``key, sub = split(key)`` would, and the
-    final key: an episode's update keys in one call, the same stream as drawing them one
-    by one."""
-    def draw(k, _):
-        k, sub = jax.random.split(k)
-        return k, sub
-
-    return jax.lax.scan(draw, key, None, length=n)
-
-
-def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs,
-                 safe_starts, keys, cfg: CASEConfig, cost_limit: float, cost_fn=None):
-    """All of an episode's ``critic_step``/``actor_step`` pairs in one ``lax.scan``: one
-    dispatch instead of two per pair, no host round trip between them. ``starts``,
-    ``start_costs``, ``safe_starts`` and ``keys`` ([U, 2, ...]: critic, actor) carry the
-    update index first. Returns the last pair's metrics, as the per-step loop did."""
-    arrays, static = eqx.partition(params, eqx.is_array)
-
-    def pair(carry, xs):
-        arrays, critic_opt, policy_opt = carry
-        s, s_cost, safe_s, k = xs
-        p = eqx.combine(arrays, static)
-        p, critic_opt, c_info = critic_step(p, critic_opt, s, s_cost, k[0], cfg, cost_fn)
-        # finite parameters can still be absurd (1e30 weights): also check what the
-        # updated networks output on this batch, so the part that broke is the one named
-        members = jnp.broadcast_to(s, (cfg.model.ensemble_size,) + s.shape)
-        safety_values = ensemble_values(p.safety, members, p.stats, cfg.critic)
-        # a safety value is a discounted sum of costs in {0, 1}: far outside
-        # [0, 1 / (1 - safety_gamma)] the critics have diverged, finite or not
-        finite = {"critics": all_finite((
-            p.value, p.safety, c_info, ensemble_values(p.value, members, p.stats, cfg.critic),
-            safety_values)) & jnp.all(jnp.abs(safety_values) < SAFETY_VALUE_BOUND / (
-                1.0 - cfg.critic.safety_gamma))}
-        p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[1], cfg, cost_limit,
-                                           cost_fn)
-        # divergence checks, one reduction each, inside the same call (no host round trip)
-        # a saturated tanh (|mu| >= SATURATED) has no gradient left: diverged too
-        finite["actor"] = all_finite((p.policy, a_info)) & jnp.all(jnp.abs(
-            policy_pre_tanh_mean(p.policy, safe_s, cfg.actor, p.stats)) < SATURATED)
-        finite["lambda"] = all_finite(p.lagrange)
-        return (eqx.filter(p, eqx.is_array), critic_opt, policy_opt), (
-            {**c_info, **a_info}, finite)
-
-    (arrays, critic_opt, policy_opt), (infos, finite) = jax.lax.scan(
-        pair, (arrays, critic_opt, policy_opt), (starts, start_costs, safe_starts, keys))
-    last = jax.tree_util.tree_map(lambda x: x[-1], infos)
-    # index of the first pair whose part went non-finite (the number of pairs if none):
-    # once one part diverges the others follow, so the first one is the one to name
-    n = starts.shape[0]
-    for part in DIVERGENCE_PARTS:
-        last[f"nonfinite_{part}"] = jnp.where(jnp.all(finite[part]), n,
-                                              jnp.argmin(finite[part]))
-    return eqx.combine(arrays, static), critic_opt, policy_opt, last
-
-
-DIVERGENCE_PARTS = ("critics", "actor", "lambda")  # their order within one pair
-SAFETY_VALUE_BOUND = 100.0  # x 1 / (1 - safety_gamma), the largest true safety value
-
-
 def known_state_cost(cfg: CASEConfig, spec=None):
     """The task's I(s) for ``model.cost_source=known``, None for the learned cost head.
     ``spec``: the task's spec as ``make_agent`` received it (looked up when not given)."""
@@ -214,32 +94,6 @@ def known_state_cost(cfg: CASEConfig, spec=None):
                          f"cost function of the state; tasks that have one: "
                          f"{', '.join(known)}; otherwise use model.cost_source=learned")
     return fn
-
-
-def check_finite(info: dict, lagrange: float, n_pairs: int, cfg: CASEConfig,
-                 data_hint=lambda: "") -> None:
-    """Raise :class:`TrainingDivergedError` naming the part (critics, actor, lambda) that
-    went non-finite first in the update pairs, or a lambda above ``actor.max_lagrange``.
-    ``data_hint()``: a sentence on the data's scale, asked for only on an error."""
-    hints = {"critics": f"critic.learning_rate (now {cfg.critic.learning_rate})",
-             "actor": f"actor.learning_rate (now {cfg.actor.learning_rate})",
-             "lambda": f"actor.lagrange_lr (now {cfg.actor.lagrange_lr})"}
-    bad = [(int(info[f"nonfinite_{p}"]), i, p) for i, p in enumerate(DIVERGENCE_PARTS)
-           if int(info[f"nonfinite_{p}"]) < n_pairs]
-    if bad:
-        pair, _, part = min(bad)
-        what = "non-finite loss or parameters" + {
-            "actor": " or a saturated policy (|pre-tanh mean| >= 1e6)",
-            "critics": " or safety values far outside [0, 1 / (1 - critic.safety_gamma)]"
-        }.get(part, "")
-        raise TrainingDivergedError(
-            f"{part}: {what} in update pair {pair + 1} of {n_pairs}; lower {hints[part]}"
-            f"{data_hint()}")
-    if lagrange > cfg.actor.max_lagrange:
-        raise TrainingDivergedError(
-            f"lambda: Lagrange multiplier {lagrange:.4g} exceeds actor.max_lagrange "
-            f"({cfg.actor.max_lagrange:g}); lower {hints['lambda']} or check actor.cost_limit"
-            f"{data_hint()}")
 
 
 class CASEAgent:
@@ -394,21 +248,6 @@ class CASEAgent:
         out["time_updates"] = time.perf_counter() - t0
         out["lagrange_multiplier"] = float(self.params.lagrange)
         return out
-
-
-UPDATE_CHUNK = 25  # pairs per jitted call when train.updates_per_step is set
-
-
-def update_chunks(train, added: int, new: int) -> list[int]:
-    """The update pairs after an episode, as the lengths of the jitted calls that run them:
-    ``[updates_per_episode]``; or, with ``updates_per_step`` r, the whole chunks of
-    UPDATE_CHUNK pairs that r x (env steps so far) completed during the ``new`` steps of
-    this episode. One compiled shape for every episode length, and the rate is exact over
-    a run: an episode shorter than a chunk's worth leaves its pairs to a later one.
-    ``added``: transitions ever added to the buffer, this episode's included."""
-    if train.updates_per_step is None:
-        return [train.updates_per_episode]
-    return owed_chunks(train.updates_per_step, added, new, UPDATE_CHUNK)
 
 
 def make_agent(cfg: CASEConfig, obs_dim: int, act_dim: int, spec) -> CASEAgent:

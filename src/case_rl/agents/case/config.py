@@ -153,7 +153,7 @@ class CASETrainConfig(TrainConfig):
     updates_per_episode: int = 100  # not in paper: critic + actor updates after each episode
     # not in paper: None = updates_per_episode after every episode; a number = that many
     # pairs per env step, run in whole chunks of UPDATE_CHUNK pairs once they are owed
-    # (fixed shapes: no recompilation; agent.update_chunks). For early-terminating tasks
+    # (fixed shapes: no recompilation; update.update_chunks). For early-terminating tasks
     # (Hopper, Walker2d), where a fixed count per episode is many updates per step
     # (docs/configuration.md).
     updates_per_step: float | None = None
