@@ -59,7 +59,7 @@ class UniformPolicy:
     reference a learner's return and violations are read against, and the seed episodes
     of ``train.random_steps``."""
 
-    def __init__(self, act_dim: int, seed: int, constant: float | None = None):
+    def __init__(self, act_dim: int, seed: int | list[int], constant: float | None = None):
         self.rng, self.act_dim, self.constant = np.random.default_rng(seed), act_dim, constant
 
     def begin_episode(self) -> None:
@@ -186,7 +186,7 @@ class Trainer:
         if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
             raise EnvError(f"task {cfg.train.task!r} has action box [{act_space.low}, "
                              f"{act_space.high}]; case-rl needs a [-1, 1] box (rescale the env)")
-        act_dim = self.agent_act_dim = act_space.shape[0]
+        act_dim = self.act_dim = act_space.shape[0]
         self.agent = agent if agent is not None else build_agent(cfg, obs_dim, act_dim,
                                                                  self.spec)
         self.buffer = ReplayBuffer(cfg.train.buffer_capacity, obs_dim, act_dim,
@@ -277,7 +277,7 @@ class Trainer:
         # seed episodes (train.random_steps, model-based methods): uniform actions, so the
         # model's first data spans the action box, not only the young policy's small actions
         seeding = self.env_steps < getattr(self.cfg.train, "random_steps", 0)
-        actor = (UniformPolicy(self.agent_act_dim, [self.episode_seed(), 1]) if seeding
+        actor = (UniformPolicy(self.act_dim, [self.episode_seed(), 1]) if seeding
                  else self.agent)
         transitions, stats = run_episode(self.env, actor, self.episode_seed(),
                                          use_filter=use_filter, max_steps=cap)
