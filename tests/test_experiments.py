@@ -91,6 +91,37 @@ def test_report_groups_methods_and_sums_violations(tiny_runs):
     assert "quad2d-stab" in text and "case[filter.enabled=false]" in text
 
 
+def test_report_reads_every_seed_to_the_shortest_budget(tiny_runs, tmp_path):
+    # a seed run longer than the others is read to the shortest one's budget: its later
+    # episodes would otherwise add violations the other seeds never had the steps for
+    import json
+    import shutil
+    short = tmp_path / "short"  # s0's first episode alone, as another seed
+    shutil.copytree(tiny_runs["case-s0"], short)
+    cfg = json.loads((short / "config.json").read_text())
+    cfg["train"]["seed"] = 7
+    (short / "config.json").write_text(json.dumps(cfg))
+    rows = _csv(short / "metrics.csv")
+    keep = rows[:1]
+    with (short / "metrics.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(keep)
+    budget = float(keep[-1]["env_steps"])
+    full = _csv(tiny_runs["case-s0"] / "metrics.csv")
+    began, read = 0.0, []
+    for r in full:  # the episodes of s0 that began before the budget
+        if began < budget:
+            read.append(r)
+        began = float(r["env_steps"])
+    assert len(read) < len(full), "s0 must be longer than the cut s1 for this test"
+    row = [r for r in report_rows([tiny_runs["case-s0"], short]) if r["method"] == "case"][0]
+    totals = [sum(float(r["episode_cost"]) for r in part) for part in (read, keep)]
+    assert row["total_violations"] == pytest.approx(mean_ci(totals))
+    assert row["runs_cut"] == 1 and row["env_steps"] == int(budget)
+    assert "runs cut: quad2d-stab case: 1 of 2" in format_report([row])
+
+
 def test_same_seed_twice_is_an_error(tiny_runs):
     with pytest.raises(ValueError, match="same task, method and seed"):
         group_runs([tiny_runs["case-s0"], tiny_runs["case-s0"]])

@@ -228,10 +228,23 @@ def plot_runs(run_dirs, out: str | Path, smooth_steps: float = 0.0) -> list[Path
     return _save(fig, out)
 
 
+def to_budget(run: dict, budget: float) -> dict:
+    """The run's episodes that began before ``budget`` env steps (the one that crosses it
+    included, as a run stopped at that budget would have it)."""
+    began = np.concatenate([[0.0], run["env_steps"][:-1]])
+    keep = began < budget
+    return {k: v[keep] if isinstance(v, np.ndarray) else v for k, v in run.items()}
+
+
 def report_rows(run_dirs) -> list[dict]:
+    """One row per (task, method), every seed read to the group's shortest run's budget:
+    seeds run to different lengths would otherwise mix budgets in one total."""
     rows = []
     for task, methods in sorted(group_runs(run_dirs).items()):
-        for method, runs in sorted(methods.items()):
+        for method, full in sorted(methods.items()):
+            budget = min(r["env_steps"][-1] for r in full)
+            runs = [to_budget(r, budget) for r in full]
+            cut = sum(r["env_steps"].size < f["env_steps"].size for r, f in zip(runs, full))
             final = [r["episode_return"][-FINAL_EPISODES:].mean() for r in runs]
             mean_v = [r["violation_rate"].mean() * 100 for r in runs]
             max_v = [r["violation_rate"].max() * 100 for r in runs]
@@ -242,7 +255,8 @@ def report_rows(run_dirs) -> list[dict]:
                          "env_steps": int(min(steps)), "final_return": mean_ci(final),
                          "mean_violation_pct": mean_ci(mean_v),
                          "max_violation_pct": mean_ci(max_v),
-                         "total_violations": mean_ci(total), "wall_minutes": mean_ci(wall)})
+                         "total_violations": mean_ci(total), "wall_minutes": mean_ci(wall),
+                         "runs_cut": cut})
     return rows
 
 
@@ -257,10 +271,14 @@ def format_report(rows: list[dict]) -> str:
             for r in rows]
     widths = [max(len(x) for x in col) for col in zip(head, *body)]
     line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths))  # noqa: E731
+    cut = [f"{r['task']} {r['method']}: {r['runs_cut']} of {r['seeds']}" for r in rows
+           if r.get("runs_cut")]
+    notes = ([f"(longer seeds read to the group's shortest budget, the steps column; runs "
+              f"cut: {'; '.join(cut)})"] if cut else [])
     return "\n".join([line(head), line(["-" * w for w in widths])] + [line(b) for b in body]
                      + [f"(mean ± half-width of the 95 % t-interval over seeds, none for one "
                         f"seed (n=1); final return = mean of the last "
-                        f"{FINAL_EPISODES} episodes)"])
+                        f"{FINAL_EPISODES} episodes)"] + notes)
 
 
 def plot_episode(eval_dir: str | Path, episode: int, out: str | Path) -> list[Path]:
