@@ -6,6 +6,7 @@ import pytest
 from conftest import TINY
 
 from case_rl.agents.case.config import CASEConfig
+from case_rl.algos import ALGORITHMS, default_config
 from case_rl.config import ConfigError
 from case_rl.training.trainer import Trainer
 
@@ -28,6 +29,10 @@ def test_seed_episodes_span_the_action_box_then_the_policy_acts(tmp_path):
     assert young.mean() < 0.3, young.mean()
 
 
-def test_negative_random_steps_is_refused():
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
+def test_every_algorithm_takes_seed_episodes_and_refuses_a_negative_count(algo):
+    # the shared trainer acts the seed episodes, so every algorithm's config has the key
+    assert default_config(algo).with_overrides(["train.random_steps=60"]).validate(
+        ).train.random_steps == 60
     with pytest.raises(ConfigError, match="train.random_steps must be >= 0"):
-        CASEConfig().with_overrides(["train.random_steps=-1"]).validate()
+        default_config(algo).with_overrides(["train.random_steps=-1"]).validate()

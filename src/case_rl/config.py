@@ -99,9 +99,16 @@ class TrainConfig:
     # that a run directory says it; None = the algorithm's own defaults
     preset: str | None = None
     checkpoint_every: int = 5  # episodes
+    # episodes begun before this many env steps act with uniform random actions on the
+    # whole box (PETS', MBPO's and TD-MPC2's seed data), whatever the algorithm; 0 = the
+    # agent's own actions from the first step. The baselines' OmniSafe warm-up is their
+    # own train.start_learning_steps, which also holds back their updates.
+    random_steps: int = 0
 
     def validate(self) -> None:
         _positive(self, "total_steps", "buffer_capacity", "checkpoint_every")
+        if self.random_steps < 0:
+            raise ConfigError(f"train.random_steps must be >= 0, got {self.random_steps}")
         if self.warmup_episodes < 0:
             raise ConfigError("train.warmup_episodes must be >= 0")
         if not 0 <= self.seed < 2**32:

@@ -274,9 +274,9 @@ class Trainer:
         t0 = time.perf_counter()
         use_filter = self.agent.safety_active(self.episode)
         cap = self.cfg.train.max_episode_steps or self.spec.episode_steps
-        # seed episodes (train.random_steps, model-based methods): uniform actions, so the
-        # model's first data spans the action box, not only the young policy's small actions
-        seeding = self.env_steps < getattr(self.cfg.train, "random_steps", 0)
+        # seed episodes (train.random_steps): uniform actions, so that a learned model's
+        # first data spans the action box, not only the young policy's small actions
+        seeding = self.env_steps < self.cfg.train.random_steps
         actor = (UniformPolicy(self.act_dim, [self.episode_seed(), 1]) if seeding
                  else self.agent)
         transitions, stats = run_episode(self.env, actor, self.episode_seed(),

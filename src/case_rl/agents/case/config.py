@@ -157,16 +157,10 @@ class CASETrainConfig(TrainConfig):
     # (Hopper, Walker2d), where a fixed count per episode is many updates per step
     # (docs/configuration.md).
     updates_per_step: float | None = None
-    # not in paper: episodes begun before this many env steps act with uniform random
-    # actions (PETS', MBPO's and TD-MPC2's seed data), so the first model sees the whole
-    # action box; 0 = pi_theta from the first step
-    random_steps: int = 0
 
     def validate(self) -> None:
         super().validate()
         _positive(self, "updates_per_episode")
-        if self.random_steps < 0:
-            raise ConfigError(f"train.random_steps must be >= 0, got {self.random_steps}")
         if self.updates_per_step is not None and not self.updates_per_step > 0:
             raise ConfigError("train.updates_per_step must be > 0, or null for "
                               "train.updates_per_episode after every episode")
