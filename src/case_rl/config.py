@@ -42,6 +42,13 @@ class ModelConfig:
     # defaults to 1.0: 100 a 1 000-step episode left the model unfitted on every paper task
     # (docs/configuration.md, model.updates_per_step)
     updates_per_step: float | None = None
+    # not in paper: n = stop a phase's NLL steps once no member's held-out NLL (on the
+    # rows its bootstrap left out) improved for n chunks of 50 steps, and keep each
+    # member's best snapshot, the phase's start included (PETS and MBPO stop on a held-out
+    # split); updates_per_step stays the cap. None = every owed step, the last weights
+    # (docs/configuration.md, model.early_stopping_patience)
+    early_stopping_patience: int | None = None
+    holdout_rows: int = 1024  # not in paper: held-out rows per member for that test
     min_logvar: float = -10.0  # not in paper: soft lower bound of the learned log-variance
     max_logvar: float = 0.5  # not in paper: soft upper bound of the learned log-variance
     weight_decay: float = 1e-5  # not in paper
@@ -79,6 +86,11 @@ class ModelConfig:
             raise ConfigError("model.classifier_input=next_state needs the classifier's own "
                               "network: set model.classifier_layers >= 1 (0 = the heads on "
                               "the dynamics network, which read (s, a))")
+        _positive(self, "holdout_rows")
+        if self.early_stopping_patience is not None and self.early_stopping_patience < 1:
+            raise ConfigError("model.early_stopping_patience must be >= 1 (chunks of 50 "
+                              "model steps without a held-out gain), or null for every "
+                              "owed step")
         if not self.min_logvar < self.max_logvar:
             raise ConfigError("model.min_logvar must be < model.max_logvar")
 

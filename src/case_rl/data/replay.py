@@ -82,6 +82,23 @@ class ReplayBuffer:
         weights = self.boot[idx, np.arange(members)[None, :, None]]
         return batches, weights
 
+    def out_of_bag(self, members: int, n: int):
+        """Member i's held-out rows: up to ``n`` rows drawn without replacement from those
+        its bootstrap left out (Poisson weight 0, ~37 % of D), never in its training
+        batches. [members, n, ...] arrays, a [members, n] mask (0 pads a member with fewer
+        than ``n`` such rows) and each member's count of such rows."""
+        out = self.boot[: self.size] == 0
+        idx = np.zeros((members, n), np.int64)
+        mask = np.zeros((members, n), np.float32)
+        counts = out.sum(0)
+        for i in range(members):  # once per model phase, not per step
+            rows = np.flatnonzero(out[:, i])
+            if len(rows) > n:
+                rows = self.rng.choice(rows, n, replace=False)
+            idx[i, :len(rows)], mask[i, :len(rows)] = rows, 1.0
+        batch = {k: self.data[k][idx] for k in FIELDS if k != "policy_act"}
+        return batch, mask, counts
+
     def model_windows(self, updates: int, members: int, n: int, horizon: int):
         """[updates, members, n] windows of ``horizon`` consecutive steps of one episode,
         for the model's open-loop loss: start states [..., obs], actions [..., K, act],

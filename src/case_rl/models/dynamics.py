@@ -153,8 +153,9 @@ def gaussian_nll(x, mu, logvar):
     return 0.5 * (jnp.square(x - mu) * jnp.exp(-logvar) + logvar + jnp.log(2 * jnp.pi))
 
 
-def model_nll(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig):
-    """Bootstrap-weighted mean NLL; ``batch`` arrays have the ensemble axis first."""
+def _sample_nll(net, stats: ModelStats, batch: dict, cfg: ModelConfig):
+    """Each row's NLL under its member, [B, n]; ``batch`` arrays have the ensemble axis
+    first."""
     obs_dim = batch["obs"].shape[-1]
     x = (jnp.concatenate([batch["obs"], batch["act"]], -1) - stats.in_mean) / stats.in_std
     # a next_state classifier learns I and d from the true next state
@@ -167,7 +168,19 @@ def model_nll(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig):
            + gaussian_nll(reward_n, r_mu, r_logvar)
            + optax.sigmoid_binary_cross_entropy(c_logit, batch["cost"])
            + optax.sigmoid_binary_cross_entropy(d_logit, batch["terminated"]))
+    return nll
+
+
+def model_nll(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig):
+    """Bootstrap-weighted mean NLL; ``batch`` arrays have the ensemble axis first."""
+    nll = _sample_nll(net, stats, batch, cfg)
     return jnp.sum(weights * nll) / jnp.maximum(jnp.sum(weights), 1.0)
+
+
+def member_nll(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig):
+    """Each member's weighted mean NLL on its own rows, [B] (a member with no weight: 0)."""
+    nll = _sample_nll(net, stats, batch, cfg)
+    return jnp.sum(weights * nll, -1) / jnp.maximum(jnp.sum(weights, -1), 1e-8)
 
 
 def open_loop_loss(net, stats: ModelStats, windows, cfg: ModelConfig):

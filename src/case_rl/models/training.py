@@ -6,18 +6,59 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from case_rl.config import ModelConfig
 from case_rl.core.checks import all_finite
 from case_rl.errors import TrainingDivergedError
-from case_rl.models.dynamics import fit_stats, model_train
+from case_rl.models.dynamics import fit_stats, member_nll, model_train
 
 EXTREME_DATA = 1e12  # rewards or observations beyond this overflow any network's update
 MODEL_CHUNK = 50  # model steps per jitted call when model.updates_per_step is set
 
 _model_train = eqx.filter_jit(model_train)
 _all_finite = eqx.filter_jit(all_finite)
+_member_nll = eqx.filter_jit(member_nll)
+
+
+@eqx.filter_jit
+def keep_improved(best, new, improved):
+    """Member i of ``new`` where ``improved[i]``, else of ``best`` (array leaves have the
+    ensemble axis first)."""
+    b_arr, static = eqx.partition(best, eqx.is_array)
+    n_arr, _ = eqx.partition(new, eqx.is_array)
+    pick = jax.tree_util.tree_map(
+        lambda b, n: jnp.where(improved.reshape((-1,) + (1,) * (b.ndim - 1)), n, b),
+        b_arr, n_arr)
+    return eqx.combine(pick, static)
+
+
+class HeldOut:
+    """The early stop of a model phase: each member scored on the rows its bootstrap
+    left out; the best snapshot per member is kept, the phase's start included."""
+
+    def __init__(self, net, stats, buffer, cfg: ModelConfig):
+        batch, mask, counts = buffer.out_of_bag(cfg.ensemble_size, cfg.holdout_rows)
+        self.batch = {k: jnp.asarray(v) for k, v in batch.items()}
+        self.mask, self.stats, self.cfg = jnp.asarray(mask), stats, cfg
+        # a member with no held-out row yet cannot be scored: it always takes the new step
+        self.unscored = jnp.asarray(counts == 0)
+        self.best_net, self.best = net, self.score(net)
+        self.since = 0  # chunks since any member improved
+
+    def score(self, net):
+        return _member_nll(net, self.stats, self.batch, self.mask, self.cfg)
+
+    def step(self, net) -> bool:
+        """Takes the chunk's result; True when the phase should stop."""
+        nll = self.score(net)
+        improved = (nll < self.best) | self.unscored
+        self.best_net = keep_improved(self.best_net, net, improved)
+        self.best = jnp.where(improved, nll, self.best)
+        self.since = 0 if bool(jnp.any(improved)) else self.since + 1
+        return self.since >= self.cfg.early_stopping_patience
 
 
 def owed_chunks(rate: float, added: int, new: int, chunk: int) -> list[int]:
@@ -58,7 +99,10 @@ def train_model_phase(net, opt_state, buffer, cfg: ModelConfig, new: int):
     stats = fit_stats(buffer.view("obs"), buffer.view("act"), buffer.view("next_obs"),
                       buffer.view("reward"))
     last, steps = float("nan"), 0
-    for n in model_steps(cfg, buffer.added, new):
+    chunks = model_steps(cfg, buffer.added, new)
+    held = (HeldOut(net, stats, buffer, cfg)
+            if cfg.early_stopping_patience is not None and chunks else None)
+    for n in chunks:
         batches, weights = buffer.model_batches(n, cfg.ensemble_size, cfg.batch_size)
         windows = (buffer.model_windows(n, cfg.ensemble_size, cfg.rollout_batch,
                                         cfg.rollout_horizon)
@@ -73,4 +117,8 @@ def train_model_phase(net, opt_state, buffer, cfg: ModelConfig, new: int):
                 f"(last losses {losses[-3:]}); lower model.learning_rate "
                 f"(now {cfg.learning_rate}){data_scale_hint(buffer)}")
         net, opt_state, last, steps = net_new, opt_new, float(losses[-1]), steps + n
+        if held is not None and held.step(net):
+            break
+    if held is not None:
+        net = held.best_net  # the optimiser's moments stay the last step's (as MBPO)
     return net, stats, opt_state, last, steps
