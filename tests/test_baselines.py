@@ -416,9 +416,9 @@ def test_bench_of_a_case_preset_is_cases_own_bench(monkeypatch, capsys):
     monkeypatch.setattr(bench, "run", lambda task, repeats, overrides, *a: seen.update(
         overrides=overrides) or {"task": task, "repeats": repeats, "backend": "cpu",
                                  "devices": [], "peak_rss_mib": 0.0})
-    assert main(["bench", "--algo", "case-terminal", "--episodes", "0",
+    assert main(["bench", "--algo", "case-mean", "--episodes", "0",
                  "--set", "filter.horizon=4"]) == 0
-    assert seen["overrides"] == ["filter.terminal_value=10", "filter.horizon=4"]
+    assert seen["overrides"] == ["filter.pessimism=mean", "filter.horizon=4"]
     assert "case-rl bench" in capsys.readouterr().out
 
 

@@ -20,16 +20,26 @@ def test_defaults_are_table3():
     assert (cfg.critic.safety_gamma, cfg.critic.safety_td_lambda) == (0.9, 0.75)
     assert (cfg.critic.hidden_layers, cfg.critic.hidden_units) == (2, 256)
     actor = cfg.actor
-    assert (actor.learning_rate, actor.lagrange_lr, cfg.critic.polyak) == (5e-4, 3e-4, 0.995)
+    assert actor.learning_rate == 5e-4
     assert (actor.hidden_layers, actor.hidden_units, actor.activation) == (2, 256, "relu")
     assert cfg.filter.horizon == 5
     assert (cfg.filter.optimizer, cfg.filter.optimization_steps, cfg.filter.learning_rate) == (
         "sgd", 50, 0.1)
+    # the two measured departures from Table 3 (docs/configuration.md)
+    assert (actor.lagrange_lr, cfg.critic.polyak) == (3e-3, 0.95)
+
+
+def test_case_paper_preset_is_table3_as_printed():
     from case_rl.algos import PRESETS
     paper = CASEConfig().with_overrides(PRESETS["case-paper"][1])
+    assert (paper.actor.lagrange_lr, paper.critic.polyak) == (3e-4, 0.995)
     assert (paper.filter.optimizer, paper.filter.optimization_steps,
             paper.filter.learning_rate) == ("sgd", 50, 0.1)
-    assert paper.model.updates_per_step is None  # the paper gives no model budget
+    # where the paper is silent, the former per-episode budgets and the shared heads
+    assert paper.model.updates_per_step is None and paper.train.updates_per_step is None
+    assert paper.model.classifier_layers == 0
+    default = CASEConfig()
+    assert (default.train.updates_per_step, default.model.classifier_layers) == (0.5, 2)
 
 
 def _preset_names():
@@ -89,14 +99,15 @@ def test_override_parses_and_types():
     ("filter.terminal_value=-1", "filter.terminal_value must be a finite number >= 0"),
     ("filter.terminal_value=inf", "accepted: a finite number"),
     ("model.ensemble_size=1", "no longer pessimistic"),
-    ("model.classifier_input=next_state", "set model.classifier_layers >= 1"),
+    ("model.classifier_layers=0 model.classifier_input=next_state",
+     "set model.classifier_layers >= 1"),
     ("model.classifier_input=s_prime", "accepted: 'state_action', 'next_state'"),
     ("train.seed=-1", "train.seed must be an integer in [0, 2^32)"),
     ("train.seed=4294967296", "train.seed must be an integer in [0, 2^32)"),
 ])
 def test_bad_overrides_name_the_key(item, message):
     with pytest.raises(ConfigError) as e:
-        CASEConfig().with_overrides([item])
+        CASEConfig().with_overrides(item.split())
     assert message in str(e.value)
 
 

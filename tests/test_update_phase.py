@@ -109,8 +109,9 @@ def test_update_chunks_keep_the_rate_over_episodes_of_any_length():
     from case_rl.agents.case.update import UPDATE_CHUNK, update_chunks
 
     assert UPDATE_CHUNK == 25
-    per_episode = CASEConfig().train
-    assert update_chunks(per_episode, 1000, 1000) == [100]  # the default: per episode
+    assert update_chunks(CASEConfig().train, 1000, 1000) == [25] * 20  # default: 0.5 a step
+    per_episode = CASEConfig().with_overrides(["train.updates_per_step=null"]).train
+    assert update_chunks(per_episode, 1000, 1000) == [100]  # case-paper: 100 per episode
     rate = CASEConfig().with_overrides(["train.updates_per_step=0.1"]).train
     assert update_chunks(rate, 1000, 1000) == [25] * 4  # 0.1 x 1 000 = 100 pairs
     # 30-step episodes (Hopper falling): 3 pairs owed each, one chunk once 25 are owed

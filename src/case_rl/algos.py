@@ -73,39 +73,24 @@ ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in [
 ]}
 
 # sweep name -> (algorithm, overrides)
-_RWRL = ["model.classifier_layers=2", "actor.lagrange_lr=0.003"]
-_VELOCITY = ["actor.normalize_inputs=true", "critic.normalize_inputs=true"]
-
 PRESETS: dict[str, tuple[str, list[str]]] = {
     "case-nofilter": ("case", ["filter.enabled=false"]),
     "case-mean": ("case", ["filter.pessimism=mean"]),
     "case-notail": ("case", ["filter.base_policy_tail=false"]),
     "case-safety-termination": ("case", ["critic.safety_uses_termination=true"]),
-    # Table 3 as printed: its filter optimiser (50 plain gradient steps at lr 0.1; the
-    # default, pinned here so that the preset stays Table 3), and
-    # where the paper is silent the settings case-rl used before it fitted the model per
-    # env step (100 model steps per episode)
-    "case-paper": ("case", ["filter.optimizer=sgd", "filter.optimization_steps=50",
-                            "filter.learning_rate=0.1", "model.updates_per_step=null"]),
+    # Table 3 as printed: its Polyak factor and lambda step (the defaults are 0.95 and 3e-3),
+    # its filter optimiser (50 plain gradient steps at lr 0.1, the default too, pinned here
+    # so that the preset stays Table 3); where the paper is silent, the settings case-rl
+    # used before its defaults carried across tasks: 100 model steps and 100 update pairs
+    # per episode, the shared cost and termination heads (docs/configuration.md)
+    "case-paper": ("case", ["critic.polyak=0.995", "actor.lagrange_lr=0.0003",
+                            "filter.optimizer=sgd", "filter.optimization_steps=50",
+                            "filter.learning_rate=0.1", "model.updates_per_step=null",
+                            "train.updates_per_step=null", "model.classifier_layers=0"]),
     # the paper's "LOOP" (Table 1): its planner budget tuned down from the original
     # ("LOOP Slow" = safe-loop at its defaults, OmniSafe's budget)
     "safe-loop-reduced": ("safe-loop", ["planner.iterations=2", "planner.samples=50"]),
     "loop-reduced": ("loop", ["planner.iterations=2", "planner.samples=50"]),
-    # measured on rwrl-cartpole (docs/notes/benchmark-tasks.md), where Table 3 does not
-    # speak: the cost and termination logits from each member's own classifier (no floor under every
-    # imagined cost, as the shared heads left there) and lambda 10x faster
-    "case-rwrl": ("case", _RWRL),
-    "case-rwrl-nofilter": ("case", _RWRL + ["filter.enabled=false"]),
-    # the SafetyHalfCheetahVelocity-v1 runs of docs/notes/benchmark-tasks.md: the policy's
-    # and critics' inputs standardised with the model's statistics, tried because with raw
-    # velocities as inputs the policy's mean saturated; not shown to help (1 of 2 seeds
-    # ran forward without the filter; with it the filter triggered on every step)
-    "case-velocity": ("case", _VELOCITY),
-    "case-velocity-nofilter": ("case", _VELOCITY + ["filter.enabled=false"]),
-    # not in the paper: the filter counts a predicted termination as violating on every
-    # later step (10 = 1 / (1 - safety_gamma)), tried on SafetyHopperVelocity-v1, where
-    # eq. (5) as printed planned the hopper into a fall (docs/notes/benchmark-tasks.md)
-    "case-terminal": ("case", ["filter.terminal_value=10"]),
 }
 
 

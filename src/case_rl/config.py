@@ -57,8 +57,8 @@ class ModelConfig:
     cost_source: Literal["learned", "known"] = "learned"
     # not in paper: 0 = the paper's heads for cost I and termination d on the dynamics
     # network; n > 0 = each member's own n-hidden-layer classifier for them. Shared heads
-    # learn a near-deterministic task's cost slowly (rwrl-cartpole), but their blur is
-    # pessimism the filter uses on quad2d (docs/configuration.md, model.classifier_layers)
+    # learn a near-deterministic task's cost slowly (rwrl-cartpole); CASE's default is 2,
+    # the model-based baselines keep 0 (docs/configuration.md, model.classifier_layers)
     classifier_layers: int = 0
     # not in paper: what that own classifier reads. "state_action" = (s, a), as the heads;
     # "next_state" = the next state s' alone (the true s' in training, the predicted mean

@@ -199,7 +199,7 @@ def format_report(report: dict) -> str:
 def main(args) -> int:
     from case_rl.algos import resolve
 
-    # a CASE preset (case-nofilter, case-terminal, ...) gets CASE's own bench
+    # a CASE preset (case-nofilter, case-paper, ...) gets CASE's own bench
     algo, preset = resolve(getattr(args, "algo", "case"))
     if algo != "case":
         from case_rl.experiments.bench_agents import run as run_agent

@@ -81,7 +81,9 @@ class CriticConfig:
     td_lambda: float = 0.9
     safety_gamma: float = 0.9
     safety_td_lambda: float = 0.75
-    polyak: float = 0.995
+    # Table 3: 0.995 (preset case-paper). 0.95 with 0.5 update pairs per env step: the
+    # critics' targets follow within ~20 pairs (docs/configuration.md, critic.polyak)
+    polyak: float = 0.95
     learning_rate: float = 1e-3  # not in paper
     batch_size: int = 64  # not in paper: real start states per imagined-rollout batch
     grad_clip: float = 100.0  # not in paper
@@ -118,7 +120,9 @@ class ActorConfig:
     max_log_std: float = 1.0  # not in paper
     # lambda's step size, plain SGD on eq. (3)'s constraint (Table 3); the baselines' key is
     # lagrange.learning_rate, Adam (OmniSafe): different rules, hence different names
-    lagrange_lr: float = 3e-4
+    # Table 3: 3e-4 (preset case-paper); 10x, so that the constraint term keeps up with
+    # the reward within a run (docs/configuration.md, actor.lagrange_lr)
+    lagrange_lr: float = 3e-3
     lagrange_init: float = 0.0  # not in paper
     # not in paper: a multiplier above this stops the run as diverged (docs/configuration.md)
     max_lagrange: float = 1000.0
@@ -151,12 +155,11 @@ class CASETrainConfig(TrainConfig):
 
     _SECTION: ClassVar[str] = "train"
     updates_per_episode: int = 100  # not in paper: critic + actor updates after each episode
-    # not in paper: None = updates_per_episode after every episode; a number = that many
-    # pairs per env step, run in whole chunks of UPDATE_CHUNK pairs once they are owed
-    # (fixed shapes: no recompilation; update.update_chunks). For early-terminating tasks
-    # (Hopper, Walker2d), where a fixed count per episode is many updates per step
-    # (docs/configuration.md).
-    updates_per_step: float | None = None
+    # not in paper: that many pairs per env step, run in whole chunks of UPDATE_CHUNK pairs
+    # once they are owed (fixed shapes: no recompilation; update.update_chunks), so the
+    # budget carries across episode lengths; None = updates_per_episode after every
+    # episode (docs/configuration.md, train.updates_per_step)
+    updates_per_step: float | None = 0.5
 
     def validate(self) -> None:
         super().validate()
@@ -174,8 +177,10 @@ class CASEConfig(Config):
     ALGO: ClassVar[str] = "case"
 
     # one NLL step per env step (not in paper; docs/configuration.md): the model is fitted
-    # as much on a 1 000-step episode as on ten 100-step ones
-    model: ModelConfig = field(default_factory=lambda: ModelConfig(updates_per_step=1.0))
+    # as much on a 1 000-step episode as on ten 100-step ones; each member's own cost and
+    # termination classifier (docs/configuration.md, model.classifier_layers)
+    model: ModelConfig = field(
+        default_factory=lambda: ModelConfig(updates_per_step=1.0, classifier_layers=2))
     critic: CriticConfig = field(default_factory=CriticConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
