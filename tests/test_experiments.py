@@ -314,3 +314,42 @@ def test_an_agents_own_metric_columns_reach_metrics_csv(tiny_runs):
     assert reader.fieldnames == METRIC_COLUMNS + list(CASEAgent.metric_columns)
     for r in rows:
         assert all(np.isfinite(float(r[c])) for c in CASEAgent.metric_columns), r
+
+
+def test_bench_divides_each_phase_by_the_steps_it_ran(monkeypatch):
+    """The per-step update costs are each phase's time over the model steps and update
+    pairs that phase ran at the config's rates (per env step or per episode), not over a
+    fixed 100 per episode; the cost per 1 000 env steps follows the same rates."""
+    from types import SimpleNamespace
+
+    from conftest import TINY
+
+    from case_rl.agents.case import CASEConfig
+    from case_rl.agents.case.agent import CASEAgent
+    from case_rl.envs import get_spec, make
+    from case_rl.experiments import bench
+
+    monkeypatch.setattr(CASEAgent, "update",
+                        lambda self, buffer, fresh=None: {"time_model": 2.0, "time_updates": 5.0})
+    # a buffer of 1 000 env steps; the timed phase owes bench.PHASE_STEPS = 200 of them
+    monkeypatch.setattr(bench, "_filled_buffer", lambda cfg, env, agent: SimpleNamespace(
+        added=1000, size=1000, view=lambda key: np.zeros((1000, 2), np.float32)))
+    spec, env = get_spec("quad2d-stab"), make("quad2d-stab", seed=0)
+    per_step = CASEConfig().with_overrides(TINY + ["model.updates_per_step=1.0",
+                                                   "train.updates_per_step=0.5"])
+    (model_row, pair_row), extra = bench.updates(per_step, spec, env)
+    assert bench.PHASE_STEPS == 200
+    assert "of 200 in the phase" in model_row["what"]  # 1 model step per env step
+    assert "of 100 in the phase" in pair_row["what"]  # 0.5 pairs per env step
+    assert model_row["median_ms"] == pytest.approx(2.0 / 200 * 1e3)
+    assert pair_row["median_ms"] == pytest.approx(5.0 / 100 * 1e3)
+    per_1000 = extra["update_s_per_1000_env_steps (full-length episodes)"]
+    assert per_1000 == pytest.approx(2.0 / 200 * 1000 + 5.0 / 100 * 500)
+
+    per_episode = CASEConfig().with_overrides(TINY)  # 5 model steps, 2 pairs per episode
+    (model_row, pair_row), extra = bench.updates(per_episode, spec, env)
+    assert "of 5 in the phase" in model_row["what"] and "of 2 in the phase" in pair_row["what"]
+    assert pair_row["median_ms"] == pytest.approx(5.0 / 2 * 1e3)
+    episodes = 1000 / spec.episode_steps
+    per_1000 = extra["update_s_per_1000_env_steps (full-length episodes)"]
+    assert per_1000 == pytest.approx((2.0 + 5.0) * episodes)

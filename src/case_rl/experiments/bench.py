@@ -21,11 +21,13 @@ from jax import export
 from case_rl.agents.case import CASEConfig
 from case_rl.agents.case.agent import CASEAgent, filter_fns
 from case_rl.agents.case.safety_filter import rollout_safety_values
+from case_rl.agents.case.update import update_chunks
 from case_rl.data.replay import ReplayBuffer
 from case_rl.deploy import callable_decision
 from case_rl.envs import get_spec, make
 from case_rl.experiments.export import exported_act
 from case_rl.experiments.timing import median_ms
+from case_rl.models.training import model_steps
 from case_rl.training.trainer import Trainer, run_episode
 
 TARGET_MS = 20.0
@@ -87,26 +89,43 @@ def _filled_buffer(cfg, env, agent, steps: int = 1000) -> ReplayBuffer:
     return buffer
 
 
+PHASE_STEPS = 200  # new env steps each timed update phase owes its model steps and pairs to
+
+
 def updates(cfg, spec, env) -> tuple[list[dict], dict]:
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     agent = _agent(cfg, obs_dim, act_dim, _eps(cfg, spec), spec.cost_limit)
     buffer = _filled_buffer(cfg, env, agent)
+    # the phase after an episode of PHASE_STEPS steps: at per-step rates it owes that many
+    # steps' worth, at per-episode counts one episode's
+    fresh = {k: buffer.view(k)[-PHASE_STEPS:]
+             for k in ("obs", "act", "next_obs", "reward", "cost", "terminated")}
     t0 = time.perf_counter()
-    agent.update(buffer)  # compile
+    agent.update(buffer, fresh)  # compile
     compile_s = time.perf_counter() - t0
     parts = {"time_model": [], "time_updates": []}
     for _ in range(3):
-        out = agent.update(buffer)
+        out = agent.update(buffer, fresh)
         for k in parts:
             parts[k].append(out[k])
-    rows = []
-    for k, n, label in (("time_model", cfg.model.updates_per_episode, "update model: one step"),
-                        ("time_updates", cfg.train.updates_per_episode,
-                         "update critic + actor pair (fused phase)")):
-        v = parts[k]
-        rows.append(_row(f"{label} (of {n} per episode)", float(np.median(v)) / n * 1e3,
+    counts = {"time_model": sum(model_steps(cfg.model, buffer.added, PHASE_STEPS)),
+              "time_updates": sum(update_chunks(cfg.train, buffer.added, PHASE_STEPS))}
+    rows, per_step_ms = [], {}
+    for k, label in (("time_model", "update model: one step"),
+                     ("time_updates", "update critic + actor pair (fused phase)")):
+        v, n = parts[k], counts[k]
+        per_step_ms[k] = float(np.median(v)) / n * 1e3
+        rows.append(_row(f"{label} (of {n} in the phase)", per_step_ms[k],
                          float(np.max(v)) / n * 1e3))
-    return rows, {"first_update_s (compile + one update)": compile_s}
+    # what 1 000 env steps of full-length episodes owe at the config's rates
+    episodes = 1000 / spec.episode_steps
+    owed = {"time_model": (cfg.model.updates_per_step * 1000 if cfg.model.updates_per_step
+                           else cfg.model.updates_per_episode * episodes),
+            "time_updates": (cfg.train.updates_per_step * 1000 if cfg.train.updates_per_step
+                             else cfg.train.updates_per_episode * episodes)}
+    per_1000 = sum(per_step_ms[k] * owed[k] for k in owed) / 1e3
+    return rows, {"first_update_s (compile + one update)": compile_s,
+                  "update_s_per_1000_env_steps (full-length episodes)": per_1000}
 
 
 def end_to_end(cfg, episodes: int) -> dict:
