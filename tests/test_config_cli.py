@@ -12,7 +12,7 @@ from case_rl.config import ConfigError
 from case_rl.envs import CostChecked
 
 
-def test_defaults_are_table3():
+def test_defaults_are_table3_but_two_measured_departures():
     cfg = CASEConfig()
     assert (cfg.model.ensemble_size, cfg.model.hidden_layers, cfg.model.hidden_units) == (7, 4, 200)
     assert cfg.model.learning_rate == 1e-3 and cfg.model.activation == "softsign"
