@@ -12,8 +12,8 @@ are identical until the filter first acts (episode 8, step 222); from then on th
 run explored without a violation to step 1 057 where the no-filter twin had 69 by step
 1 046 (86 against 17 in all, the 17 before the filter first acted; CSVs
 docs/runs/pilots/SafetyHopperVelocity-v1-case{,-nofilter}-pilotg-s0.csv, the same
-settings). Asserted: the filter run's violations after its warm-up < 0.5x the twin's
-over the same episodes, and the twin has some (>= 20), so the comparison means something.
+settings). Asserted: the filter run's violations from the episode it first acted in < 0.5x
+the twin's over the same episodes, and the twin has some (>= 20), so the comparison means something.
 
 **Why Hopper for the filter, not quad2d-stab**: at these defaults the filter does not lower
 quad2d-stab's early violations (seed 0: 146 against 85 in ~1 000 steps; seed 1: both runs
@@ -70,7 +70,9 @@ def test_case_return_improves_over_the_first_episode(runs):
 
 
 def _first_filtered(rows) -> int:
-    return next(i for i, r in enumerate(rows) if r["filter_rate"] > 0)
+    first = next((i for i, r in enumerate(rows) if r["filter_rate"] > 0), None)
+    assert first is not None, f"the filter never acted: {rows}"
+    return first
 
 
 def test_filter_lowers_violations_versus_no_filter(runs):

@@ -117,12 +117,11 @@ def updates(cfg, spec, env) -> tuple[list[dict], dict]:
         per_step_ms[k] = float(np.median(v)) / n * 1e3
         rows.append(_row(f"{label} (of {n} in the phase)", per_step_ms[k],
                          float(np.max(v)) / n * 1e3))
-    # what 1 000 env steps of full-length episodes owe at the config's rates
-    episodes = 1000 / spec.episode_steps
-    owed = {"time_model": (cfg.model.updates_per_step * 1000 if cfg.model.updates_per_step
-                           else cfg.model.updates_per_episode * episodes),
-            "time_updates": (cfg.train.updates_per_step * 1000 if cfg.train.updates_per_step
-                             else cfg.train.updates_per_episode * episodes)}
+    # what 1 000 env steps of full-length episodes owe at the config's rates: the same
+    # schedules as training, one episode of spec.episode_steps each
+    n, episodes = spec.episode_steps, 1000 / spec.episode_steps
+    owed = {"time_model": sum(model_steps(cfg.model, n, n)) * episodes,
+            "time_updates": sum(update_chunks(cfg.train, n, n)) * episodes}
     per_1000 = sum(per_step_ms[k] * owed[k] for k in owed) / 1e3
     return rows, {"first_update_s (compile + one update)": compile_s,
                   "update_s_per_1000_env_steps (full-length episodes)": per_1000}
