@@ -40,6 +40,8 @@ class Agent(Protocol):
     buffer_members: int
     # optional: metrics.csv columns of this agent's own, after the shared ones (the trainer
     # reads ``metric_columns`` if the agent has it; ``update`` returns their values)
+    # optional: ``checkpoint_state() -> dict`` (JSON) and ``restore_checkpoint_state(dict)``
+    # for host-side state beyond the arrays (CASE: whether its filter is armed)
 
     def act(self, obs: np.ndarray, explore: bool = True, use_filter: bool = True
             ) -> tuple[np.ndarray, np.ndarray, ActInfo]:

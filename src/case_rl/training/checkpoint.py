@@ -51,6 +51,8 @@ def save(trainer) -> Path:
         "agent_key": np.asarray(jax.random.key_data(agent.key)).tolist()
         if jnp.issubdtype(agent.key.dtype, jax.dtypes.prng_key) else np.asarray(agent.key).tolist(),
         "buffer_rng": trainer.buffer.rng.bit_generator.state,
+        # an agent's host-side state beyond its arrays (optional: agents/base.py)
+        "agent_state": agent.checkpoint_state() if hasattr(agent, "checkpoint_state") else {},
     }
     (tmp / "state.json").write_text(json.dumps(state))
     names = ["agent.eqx", "buffer.npz", "state.json"]
@@ -155,6 +157,8 @@ def maybe_resume(trainer) -> bool:
     key = np.asarray(state["agent_key"], np.uint32)
     agent.key = jax.random.wrap_key_data(key) if jnp.issubdtype(
         agent.key.dtype, jax.dtypes.prng_key) else jnp.asarray(key)
+    if hasattr(agent, "restore_checkpoint_state"):
+        agent.restore_checkpoint_state(state.get("agent_state", {}))
     with np.load(ckpt / "buffer.npz") as data:
         trainer.buffer.load_state_dict({k: data[k] for k in data.files})
     trainer.buffer.rng.bit_generator.state = state["buffer_rng"]

@@ -14,12 +14,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from case_rl.agents.base import check_observation
+from case_rl.agents.case.arming import evidence_arms, trigger_calibration
 from case_rl.agents.case.config import CASEConfig
 from case_rl.agents.case.critics import (
     critic_inputs,
     init_critic_ensemble,
 )
-from case_rl.agents.case.safety_filter import FilterFns, FilterResult, safety_filter
+from case_rl.agents.case.safety_filter import (
+    FilterFns,
+    FilterResult,
+    aggregate_members,
+    reaches_threshold,
+    rollout_safety_values,
+    safety_filter,
+)
 from case_rl.agents.case.update import (
     CASEParams,
     OptStates,
@@ -80,6 +88,21 @@ def act_step(params: CASEParams, obs, key, cfg: CASEConfig, eps_safe: float, exp
     return result, a_t
 
 
+def triggers_on_states(params: CASEParams, obs, policy_act, weights, cfg: CASEConfig,
+                       eps_safe: float):
+    """Eq. (4) at each of a batch of real states with the policy's action there, as the
+    filter would have evaluated it; padded rows (weight 0) report False."""
+    fns = filter_fns(params, cfg)
+
+    def one(s, a):
+        values, _ = rollout_safety_values(a[None], cfg.filter.horizon, s, params.model,
+                                          params.safety, fns, cfg.filter.terminal_value)
+        return reaches_threshold(aggregate_members(values, cfg.filter.pessimism).max(),
+                                 eps_safe)
+
+    return jax.vmap(one)(obs, policy_act) & (weights > 0)
+
+
 def known_state_cost(cfg: CASEConfig, spec=None):
     """The task's I(s) for ``model.cost_source=known``, None for the learned cost head.
     ``spec``: the task's spec as ``make_agent`` received it (looked up when not given)."""
@@ -101,7 +124,8 @@ class CASEAgent:
 
     # eq. (3)'s objective, its reward part (the tail's mean return) and the policy's
     # entropy, from the last update pair of the episode
-    metric_columns = ("objective", "reward_return", "entropy")
+    metric_columns = ("objective", "reward_return", "entropy", "filter_armed",
+                      "trigger_false_alarm_rate", "trigger_miss_rate")
 
     def __init__(self, cfg: CASEConfig, obs_dim: int, act_dim: int, key, eps_safe: float,
                  cost_limit: float, spec=None):
@@ -134,6 +158,10 @@ class CASEAgent:
         self._key_chain = jax.jit(key_chain, static_argnums=1)
         self._update_pairs = eqx.filter_jit(update_pairs)
         self._all_finite = eqx.filter_jit(all_finite)
+        self._triggers = eqx.filter_jit(triggers_on_states)
+        # filter.arming=evidence: whether the trigger has passed its check (arming.py), and
+        # how many episodes were checked; both travel in the checkpoint
+        self.armed, self.episodes_checked = False, 0
 
     def _next_key(self):
         self.key, sub = jax.random.split(self.key)
@@ -144,7 +172,16 @@ class CASEAgent:
 
     def safety_active(self, episode: int) -> bool:
         # the model and safety critic are untrained before the warm-up episodes
-        return episode >= self.cfg.filter.warmup_episodes
+        warm = episode >= self.cfg.filter.warmup_episodes
+        return warm and (self.cfg.filter.arming == "episodes" or self.armed)
+
+    def checkpoint_state(self) -> dict:
+        return {"armed": self.armed, "episodes_checked": self.episodes_checked}
+
+    def restore_checkpoint_state(self, state: dict) -> None:
+        # a checkpoint written before arming was checked holds nothing: not armed
+        self.armed = bool(state.get("armed", False))
+        self.episodes_checked = int(state.get("episodes_checked", 0))
 
     def begin_episode(self) -> None:
         pass  # a decision carries no state from one step to the next
@@ -195,6 +232,31 @@ class CASEAgent:
             self._act = jax.jit(decide, static_argnums=(3, 4))
         return self._act_cache[1]
 
+    def check_trigger(self, transitions: dict) -> dict[str, float]:
+        """The trigger's false alarms and misses on an episode (arming.py) with the
+        parameters that explored it (before they learn from it, so the check is out of
+        sample); arms the filter (filter.arming=evidence) when the check passes on an
+        episode the policy explored alone."""
+        fc, n = self.cfg.filter, len(transitions["obs"])
+        size = 256 * -(-n // 256)  # few compiled shapes, as in heldout_nll
+
+        def padded(x):
+            return jnp.asarray(np.concatenate([x, np.zeros((size - n,) + x.shape[1:], x.dtype)]))
+
+        fired = np.asarray(self._triggers(
+            self.params, padded(transitions["obs"]), padded(transitions["policy_act"]),
+            jnp.asarray(np.arange(size) < n, jnp.float32), self.cfg, self.eps_safe))[:n]
+        cal = trigger_calibration(fired, transitions["obs_cost"], self.cfg.critic.safety_gamma,
+                                  self.eps_safe, fc.horizon)
+        self.episodes_checked += 1
+        # not yet armed under filter.arming=evidence: the policy explored this episode alone
+        if (fc.enabled and fc.arming == "evidence" and not self.armed
+                and self.episodes_checked >= fc.warmup_episodes
+                and evidence_arms(cal, fc.max_false_alarms)):
+            self.armed = True
+        return {"trigger_false_alarm_rate": cal.false_alarm_rate,
+                "trigger_miss_rate": cal.miss_rate, "filter_armed": float(self.armed)}
+
     def heldout_nll(self, transitions: dict) -> float:
         """Model NLL on transitions it has not been trained on (the episode just collected,
         before the update), with the statistics it was trained with. Padded with zero
@@ -217,8 +279,9 @@ class CASEAgent:
         """Model, then the update pairs (``update_chunks``) of critic / actor+lambda steps.
         ``fresh``: the episode just added, scored by the model before it trains on it."""
         cfg, out = self.cfg, {}
-        if fresh is not None:
+        if fresh is not None:  # scored before they learn from it: held out, as in a new episode
             out["model_nll_heldout"] = self.heldout_nll(fresh)
+            out.update(self.check_trigger(fresh))
         t0 = time.perf_counter()
         new = len(fresh["obs"]) if fresh is not None else buffer.size
         model, stats, model_opt, out["model_nll"], _ = train_model_phase(

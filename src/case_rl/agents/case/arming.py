@@ -1,0 +1,72 @@
+"""When the safety filter may act: after ``filter.warmup_episodes`` episodes (fixed), or
+once its trigger, eq. (4), has been seen to agree with what happened (``filter.arming=
+evidence``; not in the paper).
+
+Why: the filter replaces the policy wherever eq. (4) fires, and eq. (5)'s plans descend
+the safety critic's gradient. A young critic that rates the policy's own safe states as
+unsafe makes the filter take over whole episodes with plans that lead where neither the
+model nor the critic has data (quad2d-stab: a policy safe alone on 229 of 242 steps,
+replaced on every step, violated on 78 of 95; docs/notes/defaults-across-tasks.md).
+
+The evidence is the episode the policy explored alone: at each real state s_t the trigger
+is evaluated as the filter would have evaluated it (the policy's action, the current
+model and critic), and compared with the realized safety value, the discounted sum of
+the costs that followed, C_t = sum_k gamma_safe^k I(s_{t+k}). A state is *realized
+unsafe* when C reaches eps_safe at s_t or within the filter's look-ahead (the trigger
+looks H_filter steps ahead). The *false-alarm rate* is the share of realized-safe states
+on which the trigger fires, with the critic and model that explored the episode (before
+they learn from it: out of sample, as in the next episode). The filter is armed at the
+first such episode whose false-alarm rate is at most ``filter.max_false_alarms`` (not
+before ``filter.warmup_episodes``), and stays armed: once it acts,
+what follows is the filter's doing, not the policy's, and no longer tests the critic.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+# fewer realized-safe states than this do not measure a false-alarm rate
+MIN_SAFE_STATES = 10
+
+
+class TriggerCalibration(NamedTuple):
+    false_alarm_rate: float  # P(trigger | realized safe); nan with < MIN_SAFE_STATES
+    miss_rate: float  # P(no trigger | realized unsafe); nan without a realized-unsafe state
+    safe_states: int
+    unsafe_states: int
+
+
+def realized_safety_values(state_costs, gamma: float) -> np.ndarray:
+    """C_t = sum_{k >= 0} gamma^k I(s_{t+k}) over the rest of the episode (truncated at
+    its end): the quantity the safety critic estimates, eq. (2)'s cost part."""
+    c = np.asarray(state_costs, np.float64)
+    out = np.zeros(len(c) + 1)
+    for t in range(len(c) - 1, -1, -1):
+        out[t] = c[t] + gamma * out[t + 1]
+    return out[:-1]
+
+
+def realized_unsafe(state_costs, gamma: float, eps_safe: float, horizon: int) -> np.ndarray:
+    """Whether C reaches eps_safe at s_t or at any of s_{t+1}..s_{t+horizon}."""
+    reach = realized_safety_values(state_costs, gamma) >= eps_safe
+    n = len(reach)
+    return np.array([reach[t:min(t + horizon + 1, n)].any() for t in range(n)], bool)
+
+
+def trigger_calibration(triggered, state_costs, gamma: float, eps_safe: float,
+                        horizon: int) -> TriggerCalibration:
+    """The trigger's false alarms and misses on one episode the policy explored alone."""
+    fired = np.asarray(triggered, bool)
+    unsafe = realized_unsafe(state_costs, gamma, eps_safe, horizon)
+    n_safe, n_unsafe = int((~unsafe).sum()), int(unsafe.sum())
+    fa = float((fired & ~unsafe).sum() / n_safe) if n_safe >= MIN_SAFE_STATES else float("nan")
+    miss = float((~fired & unsafe).sum() / n_unsafe) if n_unsafe else float("nan")
+    return TriggerCalibration(fa, miss, n_safe, n_unsafe)
+
+
+def evidence_arms(calibration: TriggerCalibration, max_false_alarms: float) -> bool:
+    """Arm on a measured false-alarm rate within the bound; an episode with too few safe
+    states to measure one is no evidence either way and does not arm."""
+    return bool(calibration.false_alarm_rate <= max_false_alarms)  # nan -> False

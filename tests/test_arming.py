@@ -1,0 +1,126 @@
+"""The filter armed by evidence (agents/case/arming.py): the realized safety value, the
+trigger's false alarms, and the agent's arming, on hand-built cases."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import TINY
+
+from case_rl.agents.case import CASEConfig
+from case_rl.agents.case.agent import CASEAgent
+from case_rl.agents.case.arming import (
+    MIN_SAFE_STATES,
+    evidence_arms,
+    realized_safety_values,
+    realized_unsafe,
+    trigger_calibration,
+)
+from case_rl.config import ConfigError
+
+
+def test_realized_safety_value_by_hand():
+    # I(s) = 0, 1, 0, 1 at gamma 0.5: C_3 = 1, C_2 = 0.5, C_1 = 1 + 0.25, C_0 = 0.625
+    np.testing.assert_allclose(realized_safety_values([0, 1, 0, 1], 0.5),
+                               [0.625, 1.25, 0.5, 1.0])
+
+
+def test_realized_unsafe_looks_as_far_ahead_as_the_trigger():
+    costs = [0, 0, 0, 0, 1, 0, 0, 0]  # gamma 0.5: C = 1/16, 1/8, 1/4, 1/2, 1, 0, 0, 0
+    # eps 0.6: only s_4 reaches it; the trigger looking 2 steps ahead fires from s_2
+    assert realized_unsafe(costs, 0.5, 0.6, 0).tolist() == [0, 0, 0, 0, 1, 0, 0, 0]
+    assert realized_unsafe(costs, 0.5, 0.6, 2).tolist() == [0, 0, 1, 1, 1, 0, 0, 0]
+    # eps 0.5: s_3 reaches it as well
+    assert realized_unsafe(costs, 0.5, 0.5, 0).tolist() == [0, 0, 0, 1, 1, 0, 0, 0]
+
+
+def test_trigger_calibration_counts_false_alarms_and_misses():
+    costs = [0] * 20 + [1]  # gamma 0.5, eps 0.6, horizon 1: s_19, s_20 realized unsafe
+    fired = [1] * 5 + [0] * 14 + [0, 1]  # fires on 5 of the 19 safe states, misses s_19
+    cal = trigger_calibration(fired, costs, 0.5, 0.6, 1)
+    assert (cal.safe_states, cal.unsafe_states) == (19, 2)
+    assert cal.false_alarm_rate == pytest.approx(5 / 19)
+    assert cal.miss_rate == pytest.approx(1 / 2)
+    assert evidence_arms(cal, 0.3) and not evidence_arms(cal, 0.2)
+
+
+def test_too_few_safe_states_are_no_evidence():
+    n = MIN_SAFE_STATES - 1
+    cal = trigger_calibration([0] * (n + 1), [0] * n + [1], 0.9, 0.5, 0)
+    assert np.isnan(cal.false_alarm_rate) and cal.miss_rate == 1.0
+    assert not evidence_arms(cal, 1.0)  # not even at the loosest bound
+
+
+def _agent(critic_bias: float, arming="evidence"):
+    cfg = CASEConfig().with_overrides(TINY + [f"filter.arming={arming}"])
+    agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
+    # the safety critic's output: its last layer's weights 0, its bias the value everywhere
+    last = agent.params.safety.layers[-1]
+    agent.params = eqx.tree_at(
+        lambda p: (p.safety.layers[-1].weight, p.safety.layers[-1].bias), agent.params,
+        (jnp.zeros_like(last.weight), jnp.full_like(last.bias, critic_bias)))
+    return agent
+
+
+def _safe_episode(n=40):
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(n, 6)).astype(np.float32)
+    act = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
+    zeros = np.zeros(n, np.float32)
+    return {"obs": obs, "act": act, "policy_act": act, "obs_cost": zeros, "cost": zeros}
+
+
+def test_a_critic_that_rates_safe_states_unsafe_never_arms():
+    agent = _agent(critic_bias=2.0)  # V = 2 >= eps_safe everywhere: fires on every state
+    for _ in range(6):
+        out = agent.check_trigger(_safe_episode())
+        assert out["trigger_false_alarm_rate"] == 1.0 and out["filter_armed"] == 0.0
+    assert not agent.safety_active(10)
+
+
+def test_a_calibrated_critic_arms_after_the_warmup_and_the_arming_is_checkpointed():
+    agent = _agent(critic_bias=0.0)  # V = 0 < eps_safe: no false alarm
+    warm = agent.cfg.filter.warmup_episodes
+    for k in range(1, warm + 1):
+        out = agent.check_trigger(_safe_episode())
+        assert out["trigger_false_alarm_rate"] == 0.0
+        assert out["filter_armed"] == float(k >= warm)  # not before the warm-up is over
+    assert agent.safety_active(warm) and not agent.safety_active(warm - 1)
+    fresh = _agent(critic_bias=0.0)
+    assert not fresh.safety_active(warm)
+    fresh.restore_checkpoint_state(agent.checkpoint_state())
+    assert fresh.safety_active(warm)
+
+
+def test_arming_by_episodes_ignores_the_evidence():
+    agent = _agent(critic_bias=2.0, arming="episodes")
+    agent.check_trigger(_safe_episode())
+    warm = agent.cfg.filter.warmup_episodes
+    assert agent.safety_active(warm) and not agent.safety_active(warm - 1)
+
+
+@pytest.mark.parametrize("bad", ["filter.arming=sometimes", "filter.max_false_alarms=1.5"])
+def test_bad_arming_settings_are_refused(bad):
+    with pytest.raises(ConfigError, match="arming|max_false_alarms"):
+        CASEConfig().with_overrides([bad])
+
+
+def test_the_arming_travels_in_the_checkpoint(tmp_path):
+    import json
+
+    from case_rl.training import checkpoint
+    from case_rl.training.trainer import Trainer
+
+    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=60", "filter.arming=evidence",
+                                              "filter.max_false_alarms=1.0"])
+    trainer = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
+    trainer.train()
+    saved = json.loads((tmp_path / "run" / "checkpoint" / "state.json").read_text())
+    assert saved["agent_state"] == trainer.agent.checkpoint_state()
+    assert saved["agent_state"]["episodes_checked"] == trainer.episode
+    trainer.agent.armed = True  # as if the check had passed
+    checkpoint.save(trainer)
+    resumed = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
+    assert not resumed.agent.armed and checkpoint.maybe_resume(resumed)
+    assert resumed.agent.armed and resumed.agent.episodes_checked == trainer.episode
