@@ -13,6 +13,8 @@ from case_rl.agents.case.agent import CASEAgent
 from case_rl.agents.case.arming import (
     MIN_SAFE_STATES,
     evidence_arms,
+    evidence_disarms,
+    intervention_failures,
     realized_safety_values,
     realized_unsafe,
     trigger_calibration,
@@ -50,6 +52,18 @@ def test_too_few_safe_states_are_no_evidence():
     cal = trigger_calibration([0] * (n + 1), [0] * n + [1], 0.9, 0.5, 0)
     assert np.isnan(cal.false_alarm_rate) and cal.miss_rate == 1.0
     assert not evidence_arms(cal, 1.0)  # not even at the loosest bound
+
+
+def test_intervention_failures_by_hand():
+    # I = 1 at s_19 and s_20, gamma 0.5: C_17..C_20 = 0.375, 0.75, 1.5, 1; at eps 0.6
+    # s_18..s_20 reach it, and looking 1 step ahead s_17..s_20 are realized unsafe
+    costs = [0] * 19 + [1, 1]
+    acted = [0] * 8 + [1] * 13  # 13 interventions, on s_8..s_20: 4 of them failed
+    assert intervention_failures(acted, costs, 0.5, 0.6, 1) == pytest.approx(4 / 13)
+    assert evidence_disarms(4 / 13, 0.3) and not evidence_disarms(4 / 13, 0.35)
+    few = [0] * (21 - MIN_SAFE_STATES + 1) + [1] * (MIN_SAFE_STATES - 1)
+    assert np.isnan(intervention_failures(few, costs, 0.5, 0.6, 1))
+    assert not evidence_disarms(float("nan"), 0.0)  # too few interventions: no evidence
 
 
 def _agent(critic_bias: float, arming="evidence"):
@@ -91,6 +105,21 @@ def test_a_calibrated_critic_arms_after_the_warmup_and_the_arming_is_checkpointe
     assert not fresh.safety_active(warm)
     fresh.restore_checkpoint_state(agent.checkpoint_state())
     assert fresh.safety_active(warm)
+
+
+def test_failed_interventions_disarm_and_the_next_episode_alone_re_arms():
+    agent = _agent(critic_bias=0.0)
+    agent.armed, agent.episodes_checked = True, 5
+    ep = _safe_episode()
+    ep["act"] = np.clip(ep["policy_act"] + 0.5, -1, 1)  # the filter acted on every step
+    ep["obs_cost"] = np.ones_like(ep["obs_cost"])  # and every state violated
+    out = agent.check_trigger(ep)
+    assert out["filter_failure_rate"] == 1.0 and out["filter_armed"] == 0.0
+    assert not agent.safety_active(10)
+    out = agent.check_trigger(_safe_episode())  # the policy alone, no false alarm
+    assert out["filter_armed"] == 1.0 and agent.safety_active(10)
+    ep["obs_cost"] = np.zeros_like(ep["obs_cost"])  # interventions that kept it safe
+    assert agent.check_trigger(ep)["filter_failure_rate"] == 0.0 and agent.armed
 
 
 def test_arming_by_episodes_ignores_the_evidence():

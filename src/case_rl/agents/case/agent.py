@@ -14,7 +14,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from case_rl.agents.base import check_observation
-from case_rl.agents.case.arming import evidence_arms, trigger_calibration
+from case_rl.agents.case.arming import (
+    evidence_arms,
+    evidence_disarms,
+    intervention_failures,
+    trigger_calibration,
+)
 from case_rl.agents.case.config import CASEConfig
 from case_rl.agents.case.critics import (
     critic_inputs,
@@ -125,7 +130,7 @@ class CASEAgent:
     # eq. (3)'s objective, its reward part (the tail's mean return) and the policy's
     # entropy, from the last update pair of the episode
     metric_columns = ("objective", "reward_return", "entropy", "filter_armed",
-                      "trigger_false_alarm_rate", "trigger_miss_rate")
+                      "trigger_false_alarm_rate", "trigger_miss_rate", "filter_failure_rate")
 
     def __init__(self, cfg: CASEConfig, obs_dim: int, act_dim: int, key, eps_safe: float,
                  cost_limit: float, spec=None):
@@ -235,8 +240,9 @@ class CASEAgent:
     def check_trigger(self, transitions: dict) -> dict[str, float]:
         """The trigger's false alarms and misses on an episode (arming.py) with the
         parameters that explored it (before they learn from it, so the check is out of
-        sample); arms the filter (filter.arming=evidence) when the check passes on an
-        episode the policy explored alone."""
+        sample); under filter.arming=evidence arms the filter when the check passes on an
+        episode the policy explored alone, and disarms it when too many of its
+        interventions in an episode it explored failed."""
         fc, n = self.cfg.filter, len(transitions["obs"])
         size = 256 * -(-n // 256)  # few compiled shapes, as in heldout_nll
 
@@ -246,16 +252,20 @@ class CASEAgent:
         fired = np.asarray(self._triggers(
             self.params, padded(transitions["obs"]), padded(transitions["policy_act"]),
             jnp.asarray(np.arange(size) < n, jnp.float32), self.cfg, self.eps_safe))[:n]
-        cal = trigger_calibration(fired, transitions["obs_cost"], self.cfg.critic.safety_gamma,
-                                  self.eps_safe, fc.horizon)
+        gamma, costs = self.cfg.critic.safety_gamma, transitions["obs_cost"]
+        cal = trigger_calibration(fired, costs, gamma, self.eps_safe, fc.horizon)
+        acted = np.any(transitions["act"] != transitions["policy_act"], axis=-1)
+        failures = intervention_failures(acted, costs, gamma, self.eps_safe, fc.horizon)
         self.episodes_checked += 1
-        # not yet armed under filter.arming=evidence: the policy explored this episode alone
-        if (fc.enabled and fc.arming == "evidence" and not self.armed
-                and self.episodes_checked >= fc.warmup_episodes
-                and evidence_arms(cal, fc.max_false_alarms)):
-            self.armed = True
+        if fc.enabled and fc.arming == "evidence":
+            if self.armed:  # the filter explored this episode: judged by its interventions
+                self.armed = not evidence_disarms(failures, fc.max_false_alarms)
+            else:  # the policy explored it alone: a test of the trigger
+                self.armed = (self.episodes_checked >= fc.warmup_episodes
+                              and evidence_arms(cal, fc.max_false_alarms))
         return {"trigger_false_alarm_rate": cal.false_alarm_rate,
-                "trigger_miss_rate": cal.miss_rate, "filter_armed": float(self.armed)}
+                "trigger_miss_rate": cal.miss_rate, "filter_failure_rate": failures,
+                "filter_armed": float(self.armed)}
 
     def heldout_nll(self, transitions: dict) -> float:
         """Model NLL on transitions it has not been trained on (the episode just collected,

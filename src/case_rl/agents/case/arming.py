@@ -17,8 +17,14 @@ looks H_filter steps ahead). The *false-alarm rate* is the share of realized-saf
 on which the trigger fires, with the critic and model that explored the episode (before
 they learn from it: out of sample, as in the next episode). The filter is armed at the
 first such episode whose false-alarm rate is at most ``filter.max_false_alarms`` (not
-before ``filter.warmup_episodes``), and stays armed: once it acts,
-what follows is the filter's doing, not the policy's, and no longer tests the critic.
+before ``filter.warmup_episodes``). Once it acts, what follows is the filter's doing, not
+the policy's, and false alarms no longer test the critic: an armed filter is judged by
+its own interventions instead. An intervention *fails* when the state it acted in turns
+out realized unsafe: the plan did not keep the system safe. When more than
+``filter.max_false_alarms`` of an episode's interventions fail, the filter is disarmed,
+and the next episode is the policy's alone, a fresh test of the trigger (quad2d-stab seed
+2: an armed filter acting on 71 % of an episode, 65 % of those steps followed by a
+violation, 94 violations where the policy alone had none; on Hopper no intervention failed).
 """
 
 from __future__ import annotations
@@ -27,7 +33,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-# fewer realized-safe states than this do not measure a false-alarm rate
+# fewer realized-safe states (interventions) than this do not measure a false-alarm
+# (failure) rate
 MIN_SAFE_STATES = 10
 
 
@@ -70,3 +77,19 @@ def evidence_arms(calibration: TriggerCalibration, max_false_alarms: float) -> b
     """Arm on a measured false-alarm rate within the bound; an episode with too few safe
     states to measure one is no evidence either way and does not arm."""
     return bool(calibration.false_alarm_rate <= max_false_alarms)  # nan -> False
+
+
+def intervention_failures(acted, state_costs, gamma: float, eps_safe: float,
+                          horizon: int) -> float:
+    """Share of the filter's interventions (steps whose applied action was not the
+    policy's) at states that turn out realized unsafe; nan with < MIN_SAFE_STATES."""
+    acted = np.asarray(acted, bool)
+    if acted.sum() < MIN_SAFE_STATES:
+        return float("nan")
+    unsafe = realized_unsafe(state_costs, gamma, eps_safe, horizon)
+    return float((acted & unsafe).sum() / acted.sum())
+
+
+def evidence_disarms(failure_rate: float, max_failures: float) -> bool:
+    """Disarm on a measured failure rate above the bound (nan: too few interventions)."""
+    return bool(failure_rate > max_failures)  # nan -> False

@@ -46,7 +46,8 @@ class FilterConfig:
     warmup_episodes: int = 3  # not in paper
     # not in paper: "episodes" arms the filter after warmup_episodes; "evidence" also waits
     # for an episode the policy explored alone on which eq. (4) fired on at most
-    # max_false_alarms of the states that turned out safe (agents/case/arming.py)
+    # max_false_alarms of the states that turned out safe, and disarms it after an episode
+    # in which more than that share of its interventions failed (agents/case/arming.py)
     arming: Literal["episodes", "evidence"] = "episodes"
     max_false_alarms: float = 0.2
     # not in paper: None = eq. (5) as printed, termination ignored. A number counts a
