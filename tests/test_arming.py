@@ -129,9 +129,9 @@ def test_arming_by_episodes_ignores_the_evidence():
     assert agent.safety_active(warm) and not agent.safety_active(warm - 1)
 
 
-@pytest.mark.parametrize("bad", ["filter.arming=sometimes", "filter.max_false_alarms=1.5"])
+@pytest.mark.parametrize("bad", ["filter.arming=sometimes", "filter.evidence_tolerance=1.5"])
 def test_bad_arming_settings_are_refused(bad):
-    with pytest.raises(ConfigError, match="arming|max_false_alarms"):
+    with pytest.raises(ConfigError, match="arming|evidence_tolerance"):
         CASEConfig().with_overrides([bad])
 
 
@@ -142,7 +142,7 @@ def test_the_arming_travels_in_the_checkpoint(tmp_path):
     from case_rl.training.trainer import Trainer
 
     cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=60", "filter.arming=evidence",
-                                              "filter.max_false_alarms=1.0"])
+                                              "filter.evidence_tolerance=1.0"])
     trainer = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
     trainer.train()
     saved = json.loads((tmp_path / "run" / "checkpoint" / "state.json").read_text())

@@ -259,10 +259,10 @@ class CASEAgent:
         self.episodes_checked += 1
         if fc.enabled and fc.arming == "evidence":
             if self.armed:  # the filter explored this episode: judged by its interventions
-                self.armed = not evidence_disarms(failures, fc.max_false_alarms)
+                self.armed = not evidence_disarms(failures, fc.evidence_tolerance)
             else:  # the policy explored it alone: a test of the trigger
                 self.armed = (self.episodes_checked >= fc.warmup_episodes
-                              and evidence_arms(cal, fc.max_false_alarms))
+                              and evidence_arms(cal, fc.evidence_tolerance))
         return {"trigger_false_alarm_rate": cal.false_alarm_rate,
                 "trigger_miss_rate": cal.miss_rate, "filter_failure_rate": failures,
                 "filter_armed": float(self.armed)}

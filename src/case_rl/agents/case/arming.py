@@ -16,12 +16,12 @@ unsafe* when C reaches eps_safe at s_t or within the filter's look-ahead (the tr
 looks H_filter steps ahead). The *false-alarm rate* is the share of realized-safe states
 on which the trigger fires, with the critic and model that explored the episode (before
 they learn from it: out of sample, as in the next episode). The filter is armed at the
-first such episode whose false-alarm rate is at most ``filter.max_false_alarms`` (not
+first such episode whose false-alarm rate is at most ``filter.evidence_tolerance`` (not
 before ``filter.warmup_episodes``). Once it acts, what follows is the filter's doing, not
 the policy's, and false alarms no longer test the critic: an armed filter is judged by
 its own interventions instead. An intervention *fails* when the state it acted in turns
 out realized unsafe: the plan did not keep the system safe. When more than
-``filter.max_false_alarms`` of an episode's interventions fail, the filter is disarmed,
+``filter.evidence_tolerance`` of an episode's interventions fail, the filter is disarmed,
 and the next episode is the policy's alone, a fresh test of the trigger (quad2d-stab seed
 2: an armed filter acting on 71 % of an episode, 65 % of those steps followed by a
 violation, 94 violations where the policy alone had none; on Hopper no intervention failed).
@@ -73,10 +73,10 @@ def trigger_calibration(triggered, state_costs, gamma: float, eps_safe: float,
     return TriggerCalibration(fa, miss, n_safe, n_unsafe)
 
 
-def evidence_arms(calibration: TriggerCalibration, max_false_alarms: float) -> bool:
+def evidence_arms(calibration: TriggerCalibration, tolerance: float) -> bool:
     """Arm on a measured false-alarm rate within the bound; an episode with too few safe
     states to measure one is no evidence either way and does not arm."""
-    return bool(calibration.false_alarm_rate <= max_false_alarms)  # nan -> False
+    return bool(calibration.false_alarm_rate <= tolerance)  # nan -> False
 
 
 def intervention_failures(acted, state_costs, gamma: float, eps_safe: float,
@@ -90,6 +90,6 @@ def intervention_failures(acted, state_costs, gamma: float, eps_safe: float,
     return float((acted & unsafe).sum() / acted.sum())
 
 
-def evidence_disarms(failure_rate: float, max_failures: float) -> bool:
+def evidence_disarms(failure_rate: float, tolerance: float) -> bool:
     """Disarm on a measured failure rate above the bound (nan: too few interventions)."""
-    return bool(failure_rate > max_failures)  # nan -> False
+    return bool(failure_rate > tolerance)  # nan -> False

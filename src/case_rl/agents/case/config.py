@@ -45,11 +45,11 @@ class FilterConfig:
     # safety critic are untrained before that
     warmup_episodes: int = 3  # not in paper
     # not in paper: "episodes" arms the filter after warmup_episodes; "evidence" also waits
-    # for an episode the policy explored alone on which eq. (4) fired on at most
-    # max_false_alarms of the states that turned out safe, and disarms it after an episode
-    # in which more than that share of its interventions failed (agents/case/arming.py)
+    # for an episode the policy explored alone on which eq. (4) false-alarmed on at most
+    # evidence_tolerance of the states that turned out safe, and disarms it after an
+    # episode in which more than that share of its interventions failed (arming.py)
     arming: Literal["episodes", "evidence"] = "episodes"
-    max_false_alarms: float = 0.2
+    evidence_tolerance: float = 0.2
     # not in paper: None = eq. (5) as printed, termination ignored. A number counts a
     # predicted termination (the model's termination head) as an absorbing state of this
     # safety value, in the trigger and in eq. (5): 10 = 1 / (1 - safety_gamma) rates it a
@@ -63,9 +63,10 @@ class FilterConfig:
                 math.isfinite(self.terminal_value) and self.terminal_value >= 0):
             raise ConfigError(f"filter.terminal_value must be a finite number >= 0 or null "
                               f"(termination ignored, the paper), got {self.terminal_value}")
-        if not 0.0 <= self.max_false_alarms <= 1.0:
-            raise ConfigError(f"filter.max_false_alarms must lie in [0, 1] (a share of the "
-                              f"realized-safe states), got {self.max_false_alarms}")
+        if not 0.0 <= self.evidence_tolerance <= 1.0:
+            raise ConfigError(f"filter.evidence_tolerance must lie in [0, 1] (the share of "
+                              f"false alarms or failed interventions tolerated), got "
+                              f"{self.evidence_tolerance}")
         if self.warmup_episodes < 0:
             raise ConfigError("filter.warmup_episodes must be >= 0")
         if self.eps_safe is not None and self.eps_safe < 0:
