@@ -153,3 +153,24 @@ def test_the_arming_travels_in_the_checkpoint(tmp_path):
     resumed = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
     assert not resumed.agent.armed and checkpoint.maybe_resume(resumed)
     assert resumed.agent.armed and resumed.agent.episodes_checked == trainer.episode
+
+
+def test_failing_interventions_disarm_the_filter_within_the_episode():
+    cfg = CASEConfig().with_overrides(TINY + ["filter.arming=evidence"])
+    agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
+    last = agent.params.safety.layers[-1]  # values of 5 + (a function of the state):
+    agent.params = eqx.tree_at(lambda p: p.safety.layers[-1].bias, agent.params,
+                               jnp.full_like(last.bias, 5.0))  # eq. (4) fires everywhere
+    agent.armed = True
+    agent.begin_episode()
+    obs = np.array([0.3, 0.1, 1.0, 0.0, 0.05, 0.0])
+    for _ in range(MIN_SAFE_STATES + 1):  # 11 safe states, the filter acts in each
+        agent.observe_cost(0.0)
+        action, policy_action, info = agent.act(obs)
+        assert info.triggered and not np.allclose(action, policy_action)
+    agent.observe_cost(1.0)  # a violation: with the look-ahead, all 11 interventions failed
+    assert not agent.armed
+    action, policy_action, _ = agent.act(obs)  # the rest of the episode is the policy's
+    np.testing.assert_array_equal(action, policy_action)
+    agent.begin_episode()  # and the next one too, until a test of the trigger re-arms it
+    assert not agent.safety_active(10)

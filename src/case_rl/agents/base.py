@@ -41,7 +41,9 @@ class Agent(Protocol):
     # optional: metrics.csv columns of this agent's own, after the shared ones (the trainer
     # reads ``metric_columns`` if the agent has it; ``update`` returns their values)
     # optional: ``checkpoint_state() -> dict`` (JSON) and ``restore_checkpoint_state(dict)``
-    # for host-side state beyond the arrays (CASE: whether its filter is armed)
+    # for host-side state beyond the arrays (CASE: whether its filter is armed), and
+    # ``observe_cost(cost)``: in exploration, the cost I(s_t) of each state before the
+    # decision in it (CASE: disarms a filter whose interventions fail)
 
     def act(self, obs: np.ndarray, explore: bool = True, use_filter: bool = True
             ) -> tuple[np.ndarray, np.ndarray, ActInfo]:

@@ -86,18 +86,23 @@ class EpisodeStats:
 
 
 def run_episode(env, agent, seed: int | None, explore: bool = True,
-                use_filter: bool = True, max_steps: int | None = None, on_step=None):
+                use_filter: bool = True, max_steps: int | None = None, on_step=None,
+                watch_costs: bool = False):
     """One episode, truncated after ``max_steps`` steps (an env that never ends cannot
     hang a run); returns (transitions for D, EpisodeStats). ``on_step(step, obs,
     proposed, applied, info_of_act, reward, env_info)`` is called after every step (the
-    evaluation's telemetry, the diagnostic scripts)."""
+    evaluation's telemetry, the diagnostic scripts). ``watch_costs`` (exploration) shows
+    an agent that has ``observe_cost`` the cost I(s_t) of each state before it decides."""
     agent.begin_episode()
     obs, info = env.reset(seed=seed)
     obs_cost = info["cost"]
+    observe = getattr(agent, "observe_cost", None) if watch_costs else None
     ep = {k: [] for k in FIELDS}
     ret = cost = triggered = 0.0
     latencies, t_start, done, steps = [], time.perf_counter(), False, 0
     while not done:
+        if observe is not None:
+            observe(obs_cost)
         t0 = time.perf_counter()
         action, proposed, result = agent.act(obs, explore=explore, use_filter=use_filter)
         dt = time.perf_counter() - t0
@@ -280,7 +285,8 @@ class Trainer:
         actor = (UniformPolicy(self.act_dim, [self.episode_seed(), 1]) if seeding
                  else self.agent)
         transitions, stats = run_episode(self.env, actor, self.episode_seed(),
-                                         use_filter=use_filter, max_steps=cap)
+                                         use_filter=use_filter, max_steps=cap,
+                                         watch_costs=True)
         self.buffer.add_episode(transitions)
         self.episode += 1
         self.env_steps += stats.episode_length

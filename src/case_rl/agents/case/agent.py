@@ -167,6 +167,7 @@ class CASEAgent:
         # filter.arming=evidence: whether the trigger has passed its check (arming.py), and
         # how many episodes were checked; both travel in the checkpoint
         self.armed, self.episodes_checked = False, 0
+        self.begin_episode()
 
     def _next_key(self):
         self.key, sub = jax.random.split(self.key)
@@ -189,7 +190,23 @@ class CASEAgent:
         self.episodes_checked = int(state.get("episodes_checked", 0))
 
     def begin_episode(self) -> None:
-        pass  # a decision carries no state from one step to the next
+        # a decision carries no state from one step to the next; what the episode's
+        # interventions led to is watched (filter.arming=evidence, observe_cost)
+        self._armed_at_start, self._acted, self._state_costs = self.armed, [], []
+        self._filter_off = False
+
+    def observe_cost(self, cost: float) -> None:
+        """I(s_t) before the decision in s_t (exploration). An armed filter (filter.arming=
+        evidence) whose interventions so far fail more than evidence_tolerance is disarmed
+        at once: the same check as after the episode (arming.py), on the episode so far."""
+        self._state_costs.append(float(cost))
+        fc = self.cfg.filter
+        if not (fc.arming == "evidence" and self.armed and cost > 0):
+            return  # a failure count rises only with a violation
+        rate = intervention_failures(self._acted, self._state_costs, self.cfg.critic.safety_gamma,
+                                     self.eps_safe, fc.horizon)
+        if evidence_disarms(rate, fc.evidence_tolerance):
+            self.armed, self._filter_off = False, True
 
     def lagrange_multiplier(self) -> float:
         return float(self.params.lagrange)
@@ -209,8 +226,11 @@ class CASEAgent:
         FilterResult has ActInfo's ``triggered`` and ``worst_value``."""
         obs = check_observation(obs, self.obs_dim)
         arrays = self._act_arrays()
+        use_filter = use_filter and not self._filter_off
         result, a_t, self.key = self._act(arrays, obs, self.key, explore, use_filter)
         result, a_t = jax.device_get((result, a_t))
+        if self._state_costs:  # watched (exploration): did the filter act here?
+            self._acted.append(bool(np.any(np.asarray(result.action) != np.asarray(a_t))))
         if not bool(result.certified):
             raise SafetyFilterError(filter_failure_message(obs, float(result.worst_value)),
                                     np.asarray(a_t), float(result.worst_value))
@@ -258,8 +278,9 @@ class CASEAgent:
         failures = intervention_failures(acted, costs, gamma, self.eps_safe, fc.horizon)
         self.episodes_checked += 1
         if fc.enabled and fc.arming == "evidence":
-            if self.armed:  # the filter explored this episode: judged by its interventions
-                self.armed = not evidence_disarms(failures, fc.evidence_tolerance)
+            if self._armed_at_start:  # the filter explored it: judged by its interventions
+                self.armed = self.armed and not evidence_disarms(failures,
+                                                                 fc.evidence_tolerance)
             else:  # the policy explored it alone: a test of the trigger
                 self.armed = (self.episodes_checked >= fc.warmup_episodes
                               and evidence_arms(cal, fc.evidence_tolerance))

@@ -21,8 +21,9 @@ before ``filter.warmup_episodes``). Once it acts, what follows is the filter's d
 the policy's, and false alarms no longer test the critic: an armed filter is judged by
 its own interventions instead. An intervention *fails* when the state it acted in turns
 out realized unsafe: the plan did not keep the system safe. When more than
-``filter.evidence_tolerance`` of an episode's interventions fail, the filter is disarmed,
-and the next episode is the policy's alone, a fresh test of the trigger (quad2d-stab seed
+``filter.evidence_tolerance`` of an episode's interventions fail (checked at each
+violation on the episode so far, and once more at its end), the filter is disarmed at
+once, and the next episode is the policy's alone, a fresh test of the trigger (quad2d-stab seed
 2: an armed filter acting on 71 % of an episode, 65 % of those steps followed by a
 violation, 94 violations where the policy alone had none; on Hopper no intervention failed).
 """
@@ -82,11 +83,12 @@ def evidence_arms(calibration: TriggerCalibration, tolerance: float) -> bool:
 def intervention_failures(acted, state_costs, gamma: float, eps_safe: float,
                           horizon: int) -> float:
     """Share of the filter's interventions (steps whose applied action was not the
-    policy's) at states that turn out realized unsafe; nan with < MIN_SAFE_STATES."""
+    policy's) at states that turn out realized unsafe; nan with < MIN_SAFE_STATES.
+    ``state_costs`` may run past ``acted`` (an episode so far: the state just reached)."""
     acted = np.asarray(acted, bool)
     if acted.sum() < MIN_SAFE_STATES:
         return float("nan")
-    unsafe = realized_unsafe(state_costs, gamma, eps_safe, horizon)
+    unsafe = realized_unsafe(state_costs, gamma, eps_safe, horizon)[:len(acted)]
     return float((acted & unsafe).sum() / acted.sum())
 
 
