@@ -31,7 +31,9 @@ TINY = ["model.ensemble_size=2", "model.hidden_units=16", "model.hidden_layers=2
         "model.updates_per_episode=5", "critic.hidden_units=16", "actor.hidden_units=16",
         "critic.batch_size=8", "actor.batch_size=8", "train.updates_per_episode=2",
         "train.updates_per_step=null",
-        "filter.optimization_steps=3", "train.checkpoint_every=1"]
+        "filter.optimization_steps=3", "train.checkpoint_every=1",
+        # the filter's mechanics, not its arming (tests/test_arming.py), under test
+        "filter.arming=episodes"]
 
 
 # What makes any registered algorithm's run take seconds: each key is set where the

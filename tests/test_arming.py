@@ -66,8 +66,8 @@ def test_intervention_failures_by_hand():
     assert not evidence_disarms(float("nan"), 0.0)  # too few interventions: no evidence
 
 
-def _agent(critic_bias: float, arming="evidence"):
-    cfg = CASEConfig().with_overrides(TINY + [f"filter.arming={arming}"])
+def _agent(critic_bias: float, arming="evidence", extra=()):
+    cfg = CASEConfig().with_overrides(TINY + [f"filter.arming={arming}", *extra])
     agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
     # the safety critic's output: its last layer's weights 0, its bias the value everywhere
     last = agent.params.safety.layers[-1]
@@ -107,17 +107,33 @@ def test_a_calibrated_critic_arms_after_the_warmup_and_the_arming_is_checkpointe
     assert fresh.safety_active(warm)
 
 
-def test_failed_interventions_disarm_and_the_next_episode_alone_re_arms():
-    agent = _agent(critic_bias=0.0)
-    agent.armed, agent.episodes_checked = True, 5
+def _failed_episode():
     ep = _safe_episode()
     ep["act"] = np.clip(ep["policy_act"] + 0.5, -1, 1)  # the filter acted on every step
     ep["obs_cost"] = np.ones_like(ep["obs_cost"])  # and every state violated
+    return ep
+
+
+def test_without_filter_disarm_failed_interventions_leave_the_filter_armed():
+    agent = _agent(critic_bias=0.0)
+    agent.armed, agent.episodes_checked = True, 5
+    agent.begin_episode()
+    out = agent.check_trigger(_failed_episode())
+    assert out["filter_failure_rate"] == 1.0 and agent.armed
+
+
+def test_failed_interventions_disarm_and_the_next_episode_alone_re_arms():
+    agent = _agent(critic_bias=0.0, extra=["filter.disarm=true"])
+    agent.armed, agent.episodes_checked = True, 5
+    agent.begin_episode()
+    ep = _failed_episode()
     out = agent.check_trigger(ep)
     assert out["filter_failure_rate"] == 1.0 and out["filter_armed"] == 0.0
     assert not agent.safety_active(10)
+    agent.begin_episode()
     out = agent.check_trigger(_safe_episode())  # the policy alone, no false alarm
     assert out["filter_armed"] == 1.0 and agent.safety_active(10)
+    agent.begin_episode()
     ep["obs_cost"] = np.zeros_like(ep["obs_cost"])  # interventions that kept it safe
     assert agent.check_trigger(ep)["filter_failure_rate"] == 0.0 and agent.armed
 
@@ -156,7 +172,7 @@ def test_the_arming_travels_in_the_checkpoint(tmp_path):
 
 
 def test_failing_interventions_disarm_the_filter_within_the_episode():
-    cfg = CASEConfig().with_overrides(TINY + ["filter.arming=evidence"])
+    cfg = CASEConfig().with_overrides(TINY + ["filter.arming=evidence", "filter.disarm=true"])
     agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
     last = agent.params.safety.layers[-1]  # values of 5 + (a function of the state):
     agent.params = eqx.tree_at(lambda p: p.safety.layers[-1].bias, agent.params,

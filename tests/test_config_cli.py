@@ -37,9 +37,10 @@ def test_case_paper_preset_is_table3_as_printed():
             paper.filter.learning_rate) == ("sgd", 50, 0.1)
     # where the paper is silent, the former per-episode budgets and the shared heads
     assert paper.model.updates_per_step is None and paper.train.updates_per_step is None
-    assert paper.model.classifier_layers == 0
+    assert paper.model.classifier_layers == 0 and paper.filter.arming == "episodes"
     default = CASEConfig()
     assert (default.train.updates_per_step, default.model.classifier_layers) == (0.5, 2)
+    assert default.filter.arming == "evidence"
 
 
 def _preset_names():

@@ -303,8 +303,9 @@ def test_report_block_and_episode_tables_against_hand_computed_runs(tmp_path, ca
 
 
 def test_an_agents_own_metric_columns_reach_metrics_csv(tiny_runs):
-    # CASE declares eq. (3)'s objective, its reward part and the entropy as its own columns:
-    # after the shared ones, finite in every row (an update follows every episode)
+    # CASE declares eq. (3)'s objective, its reward part, the entropy and its filter's
+    # evidence (arming.py) as its own columns: after the shared ones, in every row (an
+    # update follows every episode)
     from case_rl.agents.case.agent import CASEAgent
     from case_rl.training.trainer import METRIC_COLUMNS
 
@@ -312,8 +313,12 @@ def test_an_agents_own_metric_columns_reach_metrics_csv(tiny_runs):
         reader = csv.DictReader(f)
         rows = list(reader)
     assert reader.fieldnames == METRIC_COLUMNS + list(CASEAgent.metric_columns)
+    rates = ("trigger_false_alarm_rate", "trigger_miss_rate", "filter_failure_rate")
     for r in rows:
-        assert all(np.isfinite(float(r[c])) for c in CASEAgent.metric_columns), r
+        assert all(np.isfinite(float(r[c])) for c in CASEAgent.metric_columns
+                   if c not in rates), r
+        # a rate is a share, or nan where an episode had too few states to measure it
+        assert all(np.isnan(float(r[c])) or 0.0 <= float(r[c]) <= 1.0 for c in rates), r
 
 
 def test_bench_divides_each_phase_by_the_steps_it_ran(monkeypatch):

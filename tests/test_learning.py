@@ -2,9 +2,10 @@
 side on the 2 cores, ``case-rl train`` with no ``--set``).
 
 ``quad2d``: ``case-rl train --task quad2d-stab --seed 0 --steps 1000``. Measured
-(docs/runs/pilots/quad2d-stab-case-pilotg-s0.csv, the same settings): returns 13.9, 24.0,
-75.1, 15.1, 212.1, 199.3 in episodes 1-6 (episodes 5-6: 14.8x episode 1). Asserted: the
-mean of the last 2 episodes > 4x episode 1.
+(docs/runs/pilots/quad2d-stab-case-evidence-s0.csv, the same settings): returns 13.9, 24.0,
+75.1, 147.2, 176.0, 83.2 in episodes 1-6 (episodes 5-6: 9.3x episode 1). The filter is not
+armed in these episodes: its trigger false-alarms on 38-100 % of the states that turned
+out safe (filter.arming=evidence). Asserted: the mean of the last 2 episodes > 4x episode 1.
 
 ``hopper`` / ``hopper_nofilter``: ``case-rl train --task SafetyHopperVelocity-v1 --seed 0
 --steps 1000``, with and without the filter. Measured on this machine: both runs
@@ -15,10 +16,10 @@ docs/runs/pilots/SafetyHopperVelocity-v1-case{,-nofilter}-pilotg-s0.csv, the sam
 settings). Asserted: the filter run's violations from the episode it first acted in < 0.5x
 the twin's over the same episodes, and the twin has some (>= 20), so the comparison means something.
 
-**Why Hopper for the filter, not quad2d-stab**: at these defaults the filter does not lower
-quad2d-stab's early violations (seed 0: 146 against 85 in ~1 000 steps; seed 1: both runs
-collapse; docs/notes/defaults-across-tasks.md, section 22). The test checks it where it
-does, at a budget the suite affords.
+**Why Hopper for the filter, not quad2d-stab**: on quad2d-stab the young safety critic
+over-rates the policy's own safe states, so the evidence check keeps the filter off through
+the first ~1 600 steps (docs/notes/defaults-across-tasks.md, section 25). On Hopper the
+check passes after the warm-up and the filter acts within the budget the suite affords.
 
 The runs are deterministic on one machine but not across CPUs (floating-point order), so
 the thresholds keep a margin against the measured runs. CASE on rwrl-cartpole is the slow
@@ -65,7 +66,7 @@ def runs(tmp_path_factory):
 def test_case_return_improves_over_the_first_episode(runs):
     returns = [r["episode_return"] for r in runs["quad2d"]]
     assert len(returns) >= 5, returns
-    # measured 14.8x (module docstring)
+    # measured 9.3x (module docstring)
     assert sum(returns[-2:]) / 2 > 4.0 * returns[0], returns
 
 
@@ -95,3 +96,7 @@ def test_filter_acts_only_after_its_warm_up(runs):
     assert max(r["filter_rate"] for r in rows[warm:]) > 0.0
     assert all(r["filter_rate"] == 0.0 for r in runs["hopper_nofilter"])
     assert all(r["lagrange_multiplier"] >= 0.0 for r in rows)
+    # and only in an episode that its evidence check armed it for (filter.arming=evidence)
+    for run in (rows, runs["quad2d"]):
+        for before, row in zip(run, run[1:]):
+            assert row["filter_rate"] == 0.0 or before["filter_armed"] == 1.0, (before, row)

@@ -197,11 +197,12 @@ class CASEAgent:
 
     def observe_cost(self, cost: float) -> None:
         """I(s_t) before the decision in s_t (exploration). An armed filter (filter.arming=
-        evidence) whose interventions so far fail more than evidence_tolerance is disarmed
-        at once: the same check as after the episode (arming.py), on the episode so far."""
+        evidence, filter.disarm) whose interventions so far fail more than
+        evidence_tolerance is disarmed at once: the same check as after the episode
+        (arming.py), on the episode so far."""
         self._state_costs.append(float(cost))
         fc = self.cfg.filter
-        if not (fc.arming == "evidence" and self.armed and cost > 0):
+        if not (fc.arming == "evidence" and fc.disarm and self.armed and cost > 0):
             return  # a failure count rises only with a violation
         rate = intervention_failures(self._acted, self._state_costs, self.cfg.critic.safety_gamma,
                                      self.eps_safe, fc.horizon)
@@ -261,8 +262,8 @@ class CASEAgent:
         """The trigger's false alarms and misses on an episode (arming.py) with the
         parameters that explored it (before they learn from it, so the check is out of
         sample); under filter.arming=evidence arms the filter when the check passes on an
-        episode the policy explored alone, and disarms it when too many of its
-        interventions in an episode it explored failed."""
+        episode the policy explored alone, and with filter.disarm disarms it when too many
+        of its interventions in an episode it explored failed."""
         fc, n = self.cfg.filter, len(transitions["obs"])
         size = 256 * -(-n // 256)  # few compiled shapes, as in heldout_nll
 
@@ -279,8 +280,8 @@ class CASEAgent:
         self.episodes_checked += 1
         if fc.enabled and fc.arming == "evidence":
             if self._armed_at_start:  # the filter explored it: judged by its interventions
-                self.armed = self.armed and not evidence_disarms(failures,
-                                                                 fc.evidence_tolerance)
+                self.armed = self.armed and not (fc.disarm and evidence_disarms(
+                    failures, fc.evidence_tolerance))
             else:  # the policy explored it alone: a test of the trigger
                 self.armed = (self.episodes_checked >= fc.warmup_episodes
                               and evidence_arms(cal, fc.evidence_tolerance))

@@ -18,14 +18,18 @@ on which the trigger fires, with the critic and model that explored the episode 
 they learn from it: out of sample, as in the next episode). The filter is armed at the
 first such episode whose false-alarm rate is at most ``filter.evidence_tolerance`` (not
 before ``filter.warmup_episodes``). Once it acts, what follows is the filter's doing, not
-the policy's, and false alarms no longer test the critic: an armed filter is judged by
-its own interventions instead. An intervention *fails* when the state it acted in turns
-out realized unsafe: the plan did not keep the system safe. When more than
-``filter.evidence_tolerance`` of an episode's interventions fail (checked at each
-violation on the episode so far, and once more at its end), the filter is disarmed at
-once, and the next episode is the policy's alone, a fresh test of the trigger (quad2d-stab seed
-2: an armed filter acting on 71 % of an episode, 65 % of those steps followed by a
-violation, 94 violations where the policy alone had none; on Hopper no intervention failed).
+the policy's, and false alarms no longer test the critic; the filter stays armed.
+
+With ``filter.disarm`` (off by default) an armed filter is judged by its own
+interventions instead. An intervention *fails* when the state it acted in turns out
+realized unsafe: the plan did not keep the system safe. When more than
+``filter.evidence_tolerance`` of the interventions fail (checked at each violation on the
+episode so far, and once more at its end), the filter is disarmed at once, and the next
+episodes are the policy's alone until the trigger passes its test again. Measured (notes
+section 25): on quad2d-stab seed 2 it cut an episode in which the armed filter had crashed
+a sound policy from 94 violations to 11; on rwrl-walker and rwrl-cartpole it switched
+off, after one episode, a filter that lowers their violations, because interventions
+that are rare and come just before a violation look failed. Hence off.
 """
 
 from __future__ import annotations

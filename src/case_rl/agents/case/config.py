@@ -46,10 +46,14 @@ class FilterConfig:
     warmup_episodes: int = 3  # not in paper
     # not in paper: "episodes" arms the filter after warmup_episodes; "evidence" also waits
     # for an episode the policy explored alone on which eq. (4) false-alarmed on at most
-    # evidence_tolerance of the states that turned out safe, and disarms it after an
-    # episode in which more than that share of its interventions failed (arming.py)
-    arming: Literal["episodes", "evidence"] = "episodes"
+    # evidence_tolerance of the states that turned out safe (arming.py)
+    arming: Literal["episodes", "evidence"] = "evidence"
     evidence_tolerance: float = 0.2
+    # not in paper, off: with arming=evidence, disarm the filter (at once, within the
+    # episode) when more than evidence_tolerance of its interventions failed; measured to
+    # help quad2d-stab and to switch off a useful filter on walker and cartpole (notes
+    # section 25)
+    disarm: bool = False
     # not in paper: None = eq. (5) as printed, termination ignored. A number counts a
     # predicted termination (the model's termination head) as an absorbing state of this
     # safety value, in the trigger and in eq. (5): 10 = 1 / (1 - safety_gamma) rates it a
