@@ -331,19 +331,26 @@ def test_bench_divides_each_phase_by_the_steps_it_ran(monkeypatch):
 
     from case_rl.agents.case import CASEConfig
     from case_rl.agents.case.agent import CASEAgent
+    from case_rl.data.replay import FIELDS
     from case_rl.envs import get_spec, make
     from case_rl.experiments import bench
 
     monkeypatch.setattr(CASEAgent, "update",
                         lambda self, buffer, fresh=None: {"time_model": 2.0, "time_updates": 5.0})
+    checked = []  # the evidence check is timed on one full-length episode of every field
+    monkeypatch.setattr(CASEAgent, "check_trigger",
+                        lambda self, episode: checked.append(sorted(episode)) or {})
     # a buffer of 1 000 env steps; the timed phase owes bench.PHASE_STEPS = 200 of them
     monkeypatch.setattr(bench, "_filled_buffer", lambda cfg, env, agent: SimpleNamespace(
         added=1000, size=1000, view=lambda key: np.zeros((1000, 2), np.float32)))
     spec, env = get_spec("quad2d-stab"), make("quad2d-stab", seed=0)
     per_step = CASEConfig().with_overrides(TINY + ["model.updates_per_step=1.0",
                                                    "train.updates_per_step=0.5"])
-    (model_row, pair_row), extra = bench.updates(per_step, spec, env)
+    (model_row, pair_row, check_row), extra = bench.updates(per_step, spec, env)
     assert bench.PHASE_STEPS == 200
+    assert checked and checked[0] == sorted(FIELDS) and "of one episode (250 steps)" in \
+        check_row["what"]
+    assert extra["evidence_check_s_per_1000_env_steps (full-length episodes)"] >= 0.0
     assert "of 200 in the phase" in model_row["what"]  # 1 model step per env step
     assert "of 100 in the phase" in pair_row["what"]  # 0.5 pairs per env step
     assert model_row["median_ms"] == pytest.approx(2.0 / 200 * 1e3)
@@ -352,7 +359,7 @@ def test_bench_divides_each_phase_by_the_steps_it_ran(monkeypatch):
     assert per_1000 == pytest.approx(2.0 / 200 * 1000 + 5.0 / 100 * 500)
 
     per_episode = CASEConfig().with_overrides(TINY)  # 5 model steps, 2 pairs per episode
-    (model_row, pair_row), extra = bench.updates(per_episode, spec, env)
+    (model_row, pair_row, _), extra = bench.updates(per_episode, spec, env)
     assert "of 5 in the phase" in model_row["what"] and "of 2 in the phase" in pair_row["what"]
     assert pair_row["median_ms"] == pytest.approx(5.0 / 2 * 1e3)
     episodes = 1000 / spec.episode_steps

@@ -22,7 +22,7 @@ from case_rl.agents.case import CASEConfig
 from case_rl.agents.case.agent import CASEAgent, filter_fns
 from case_rl.agents.case.safety_filter import rollout_safety_values
 from case_rl.agents.case.update import update_chunks
-from case_rl.data.replay import ReplayBuffer
+from case_rl.data.replay import FIELDS, ReplayBuffer
 from case_rl.deploy import callable_decision
 from case_rl.envs import get_spec, make
 from case_rl.experiments.export import exported_act
@@ -98,8 +98,7 @@ def updates(cfg, spec, env) -> tuple[list[dict], dict]:
     buffer = _filled_buffer(cfg, env, agent)
     # the phase after an episode of PHASE_STEPS steps: at per-step rates it owes that many
     # steps' worth, at per-episode counts one episode's
-    fresh = {k: buffer.view(k)[-PHASE_STEPS:]
-             for k in ("obs", "act", "next_obs", "reward", "cost", "terminated")}
+    fresh = {k: buffer.view(k)[-PHASE_STEPS:] for k in FIELDS}
     t0 = time.perf_counter()
     agent.update(buffer, fresh)  # compile
     compile_s = time.perf_counter() - t0
@@ -123,8 +122,24 @@ def updates(cfg, spec, env) -> tuple[list[dict], dict]:
     owed = {"time_model": sum(model_steps(cfg.model, n, n)) * episodes,
             "time_updates": sum(update_chunks(cfg.train, n, n)) * episodes}
     per_1000 = sum(per_step_ms[k] * owed[k] for k in owed) / 1e3
+    # the filter's evidence check (arming.py), once per full-length episode, outside the
+    # timed phases
+    episode = {k: buffer.view(k)[-min(n, buffer.size):] for k in FIELDS}
+    agent.check_trigger(episode)  # compile
+    times = [_timed(lambda: agent.check_trigger(episode)) for _ in range(3)]
+    check = float(np.median(times))
+    rows.append(_row(f"evidence check of one episode ({len(episode['obs'])} steps)",
+                     check * 1e3, float(np.max(times)) * 1e3))
     return rows, {"first_update_s (compile + one update)": compile_s,
-                  "update_s_per_1000_env_steps (full-length episodes)": per_1000}
+                  "update_s_per_1000_env_steps (full-length episodes)": per_1000,
+                  "evidence_check_s_per_1000_env_steps (full-length episodes)":
+                      check * episodes}
+
+
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 def end_to_end(cfg, episodes: int) -> dict:
