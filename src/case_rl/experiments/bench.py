@@ -125,21 +125,14 @@ def updates(cfg, spec, env) -> tuple[list[dict], dict]:
     # the filter's evidence check (arming.py), once per full-length episode, outside the
     # timed phases
     episode = {k: buffer.view(k)[-min(n, buffer.size):] for k in FIELDS}
-    agent.check_trigger(episode)  # compile
-    times = [_timed(lambda: agent.check_trigger(episode)) for _ in range(3)]
-    check = float(np.median(times))
+    check_ms, check_p90 = median_ms(lambda: agent.check_trigger(episode), 3)
     rows.append(_row(f"evidence check of one episode ({len(episode['obs'])} steps)",
-                     check * 1e3, float(np.max(times)) * 1e3))
+                     check_ms, check_p90))
+    check = check_ms / 1e3
     return rows, {"first_update_s (compile + one update)": compile_s,
                   "update_s_per_1000_env_steps (full-length episodes)": per_1000,
                   "evidence_check_s_per_1000_env_steps (full-length episodes)":
                       check * episodes}
-
-
-def _timed(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
 
 
 def end_to_end(cfg, episodes: int) -> dict:

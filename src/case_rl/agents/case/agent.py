@@ -108,6 +108,17 @@ def triggers_on_states(params: CASEParams, obs, policy_act, weights, cfg: CASECo
     return jax.vmap(one)(obs, policy_act) & (weights > 0)
 
 
+def padded_episode(transitions: dict, keys) -> tuple[list[np.ndarray], np.ndarray]:
+    """The episode's ``keys`` padded with zero rows to a multiple of 256, and the weights
+    (1 on real rows): one compiled shape for every episode of up to 256 steps (1 024 for
+    the 1 000-step tasks), however early an episode ends."""
+    n = len(transitions[keys[0]])
+    size = 256 * -(-n // 256)
+    rows = [np.concatenate([transitions[k], np.zeros((size - n,) + transitions[k].shape[1:],
+                                                     transitions[k].dtype)]) for k in keys]
+    return rows, (np.arange(size) < n).astype(np.float32)
+
+
 def known_state_cost(cfg: CASEConfig, spec=None):
     """The task's I(s) for ``model.cost_source=known``, None for the learned cost head.
     ``spec``: the task's spec as ``make_agent`` received it (looked up when not given)."""
@@ -265,14 +276,9 @@ class CASEAgent:
         episode the policy explored alone, and with filter.disarm disarms it when too many
         of its interventions in an episode it explored failed."""
         fc, n = self.cfg.filter, len(transitions["obs"])
-        size = 256 * -(-n // 256)  # few compiled shapes, as in heldout_nll
-
-        def padded(x):
-            return jnp.asarray(np.concatenate([x, np.zeros((size - n,) + x.shape[1:], x.dtype)]))
-
-        fired = np.asarray(self._triggers(
-            self.params, padded(transitions["obs"]), padded(transitions["policy_act"]),
-            jnp.asarray(np.arange(size) < n, jnp.float32), self.cfg, self.eps_safe))[:n]
+        (obs, act), weights = padded_episode(transitions, ("obs", "policy_act"))
+        fired = np.asarray(self._triggers(self.params, jnp.asarray(obs), jnp.asarray(act),
+                                          jnp.asarray(weights), self.cfg, self.eps_safe))[:n]
         gamma, costs = self.cfg.critic.safety_gamma, transitions["obs_cost"]
         cal = trigger_calibration(fired, costs, gamma, self.eps_safe, fc.horizon)
         acted = np.any(transitions["act"] != transitions["policy_act"], axis=-1)
@@ -293,17 +299,11 @@ class CASEAgent:
         """Model NLL on transitions it has not been trained on (the episode just collected,
         before the update), with the statistics it was trained with. Padded with zero
         weights so that few shapes are ever compiled."""
-        n = len(transitions["obs"])
-        # padded to a multiple of 256 rows: one compiled shape for every episode of up to
-        # 256 steps (1 024 for the 1 000-step tasks), however early an episode ends
-        size, b = 256 * -(-n // 256), self.cfg.model.ensemble_size
-        def padded(x):
-            x = np.concatenate([x, np.zeros((size - n,) + x.shape[1:], x.dtype)])
-            return jnp.broadcast_to(jnp.asarray(x), (b,) + x.shape)
-
-        batch = {k: padded(transitions[k])
-                 for k in ("obs", "act", "next_obs", "reward", "cost", "terminated")}
-        weights = jnp.broadcast_to(jnp.asarray(np.arange(size) < n, jnp.float32), (b, size))
+        keys, b = ("obs", "act", "next_obs", "reward", "cost", "terminated"), \
+            self.cfg.model.ensemble_size
+        rows, w = padded_episode(transitions, keys)
+        batch = {k: jnp.broadcast_to(jnp.asarray(x), (b,) + x.shape) for k, x in zip(keys, rows)}
+        weights = jnp.broadcast_to(jnp.asarray(w), (b,) + w.shape)
         return float(self._model_nll(self.params.model, self.params.stats, batch, weights,
                                      self.cfg.model))
 
