@@ -60,21 +60,29 @@ def test_intervention_failures_by_hand():
     costs = [0] * 19 + [1, 1]
     acted = [0] * 8 + [1] * 13  # 13 interventions, on s_8..s_20: 4 of them failed
     assert intervention_failures(acted, costs, 0.5, 0.6, 1) == pytest.approx(4 / 13)
-    assert evidence_disarms(4 / 13, 0.3) and not evidence_disarms(4 / 13, 0.35)
+    # disarmed only when it also false-alarms: a filter that takes over
+    assert evidence_disarms(0.5, 4 / 13, 0.3) and not evidence_disarms(0.5, 4 / 13, 0.35)
+    assert not evidence_disarms(0.1, 4 / 13, 0.3)  # a late rescue: few false alarms
     few = [0] * (21 - MIN_SAFE_STATES + 1) + [1] * (MIN_SAFE_STATES - 1)
     assert np.isnan(intervention_failures(few, costs, 0.5, 0.6, 1))
-    assert not evidence_disarms(float("nan"), 0.0)  # too few interventions: no evidence
+    # too few interventions, or too few safe states: no evidence
+    assert not evidence_disarms(0.5, float("nan"), 0.0)
+    assert not evidence_disarms(float("nan"), 0.5, 0.0)
 
 
 def _agent(critic_bias: float, arming="evidence", extra=()):
     cfg = CASEConfig().with_overrides(TINY + [f"filter.arming={arming}", *extra])
     agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
+    _set_critic(agent, critic_bias)
+    return agent
+
+
+def _set_critic(agent, value: float):
     # the safety critic's output: its last layer's weights 0, its bias the value everywhere
     last = agent.params.safety.layers[-1]
     agent.params = eqx.tree_at(
         lambda p: (p.safety.layers[-1].weight, p.safety.layers[-1].bias), agent.params,
-        (jnp.zeros_like(last.weight), jnp.full_like(last.bias, critic_bias)))
-    return agent
+        (jnp.zeros_like(last.weight), jnp.full_like(last.bias, value)))
 
 
 def _safe_episode(n=40):
@@ -107,35 +115,50 @@ def test_a_calibrated_critic_arms_after_the_warmup_and_the_arming_is_checkpointe
     assert fresh.safety_active(warm)
 
 
-def _failed_episode():
+def _failed_episode(violation_at=None):
     ep = _safe_episode()
     ep["act"] = np.clip(ep["policy_act"] + 0.5, -1, 1)  # the filter acted on every step
-    ep["obs_cost"] = np.ones_like(ep["obs_cost"])  # and every state violated
-    return ep
+    cost = np.zeros_like(ep["obs_cost"])
+    cost[slice(None) if violation_at is None else violation_at] = 1.0  # all, or one state
+    return {**ep, "obs_cost": cost, "cost": cost}
 
 
 def test_without_filter_disarm_failed_interventions_leave_the_filter_armed():
-    agent = _agent(critic_bias=0.0)
+    agent = _agent(critic_bias=2.0)
     agent.armed, agent.episodes_checked = True, 5
     agent.begin_episode()
     out = agent.check_trigger(_failed_episode())
     assert out["filter_failure_rate"] == 1.0 and agent.armed
 
 
-def test_failed_interventions_disarm_and_the_next_episode_alone_re_arms():
+def test_a_filter_that_takes_over_disarms_and_the_next_episode_alone_re_arms():
+    # V = 2 >= eps_safe: the trigger fires everywhere and the filter acted on all 40 steps;
+    # I = 1 at s_25 alone, gamma_safe 0.9, eps 0.5: C_t = 0.9^(25 - t) >= eps from s_19,
+    # and with the 5-step look-ahead s_14..s_25 are realized unsafe: false alarms on 28 of
+    # 28 safe states, failures 12 / 40
+    agent = _agent(critic_bias=2.0, extra=["filter.disarm=true"])
+    agent.armed, agent.episodes_checked = True, 5
+    agent.begin_episode()
+    out = agent.check_trigger(_failed_episode(violation_at=25))
+    assert out["trigger_false_alarm_rate"] == 1.0
+    assert out["filter_failure_rate"] == pytest.approx(12 / 40)
+    assert out["filter_armed"] == 0.0 and not agent.safety_active(10)
+    _set_critic(agent, 0.0)  # a critic that has learned: no false alarm
+    agent.begin_episode()
+    out = agent.check_trigger(_safe_episode())  # the policy alone passes the test again
+    assert out["filter_armed"] == 1.0 and agent.safety_active(10)
+
+
+def test_a_filter_that_rescues_late_stays_armed_though_its_interventions_fail():
+    # the same episode, but the trigger fires on no safe state (V = 0): 12 of the 40
+    # interventions "fail", as interventions just before a violation do
     agent = _agent(critic_bias=0.0, extra=["filter.disarm=true"])
     agent.armed, agent.episodes_checked = True, 5
     agent.begin_episode()
-    ep = _failed_episode()
-    out = agent.check_trigger(ep)
-    assert out["filter_failure_rate"] == 1.0 and out["filter_armed"] == 0.0
-    assert not agent.safety_active(10)
-    agent.begin_episode()
-    out = agent.check_trigger(_safe_episode())  # the policy alone, no false alarm
-    assert out["filter_armed"] == 1.0 and agent.safety_active(10)
-    agent.begin_episode()
-    ep["obs_cost"] = np.zeros_like(ep["obs_cost"])  # interventions that kept it safe
-    assert agent.check_trigger(ep)["filter_failure_rate"] == 0.0 and agent.armed
+    out = agent.check_trigger(_failed_episode(violation_at=25))
+    assert out["trigger_false_alarm_rate"] == 0.0
+    assert out["filter_failure_rate"] == pytest.approx(12 / 40)
+    assert agent.armed
 
 
 def test_arming_by_episodes_ignores_the_evidence():
@@ -171,7 +194,7 @@ def test_the_arming_travels_in_the_checkpoint(tmp_path):
     assert resumed.agent.armed and resumed.agent.episodes_checked == trainer.episode
 
 
-def test_failing_interventions_disarm_the_filter_within_the_episode():
+def test_a_filter_that_takes_over_is_disarmed_within_the_episode():
     cfg = CASEConfig().with_overrides(TINY + ["filter.arming=evidence", "filter.disarm=true"])
     agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
     last = agent.params.safety.layers[-1]  # values of 5 + (a function of the state):
@@ -180,13 +203,35 @@ def test_failing_interventions_disarm_the_filter_within_the_episode():
     agent.armed = True
     agent.begin_episode()
     obs = np.array([0.3, 0.1, 1.0, 0.0, 0.05, 0.0])
-    for _ in range(MIN_SAFE_STATES + 1):  # 11 safe states, the filter acts in each
+    for _ in range(25):  # 25 safe states, the filter acts in each
         agent.observe_cost(0.0)
         action, policy_action, info = agent.act(obs)
         assert info.triggered and not np.allclose(action, policy_action)
-    agent.observe_cost(1.0)  # a violation: with the look-ahead, all 11 interventions failed
+    assert agent.armed  # no violation yet: nothing to judge
+    # a violation at s_25: with the look-ahead s_14..s_24 are realized unsafe, so the
+    # filter false-alarmed on 14 of 14 safe states and 11 of its 25 interventions failed
+    agent.observe_cost(1.0)
     assert not agent.armed
     action, policy_action, _ = agent.act(obs)  # the rest of the episode is the policy's
     np.testing.assert_array_equal(action, policy_action)
     agent.begin_episode()  # and the next one too, until a test of the trigger re-arms it
     assert not agent.safety_active(10)
+
+
+def test_a_violation_after_few_interventions_leaves_the_filter_armed():
+    # a late rescue within the episode: the filter acts only on the last 12 states before a
+    # violation (all realized unsafe), the trigger quiet on the 20 safe states before
+    cfg = CASEConfig().with_overrides(TINY + ["filter.arming=evidence", "filter.disarm=true"])
+    agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
+    _set_critic(agent, 0.0)  # quiet
+    agent.armed = True
+    agent.begin_episode()
+    obs = np.array([0.3, 0.1, 1.0, 0.0, 0.05, 0.0])
+    for t in range(31):
+        if t == 20:
+            _set_critic(agent, 5.0)  # the trigger fires from s_20 on
+        agent.observe_cost(0.0)
+        agent.act(obs)
+    agent.observe_cost(1.0)  # s_31 violates: s_20..s_30 realized unsafe
+    assert agent._fired == [False] * 20 + [True] * 11
+    assert agent.armed and agent.safety_active(10)

@@ -203,21 +203,22 @@ class CASEAgent:
     def begin_episode(self) -> None:
         # a decision carries no state from one step to the next; what the episode's
         # interventions led to is watched (filter.arming=evidence, observe_cost)
-        self._armed_at_start, self._acted, self._state_costs = self.armed, [], []
+        self._armed_at_start, self._state_costs = self.armed, []
+        self._acted, self._fired = [], []
         self._filter_off = False
 
     def observe_cost(self, cost: float) -> None:
         """I(s_t) before the decision in s_t (exploration). An armed filter (filter.arming=
-        evidence, filter.disarm) whose interventions so far fail more than
-        evidence_tolerance is disarmed at once: the same check as after the episode
-        (arming.py), on the episode so far."""
+        evidence, filter.disarm) that takes over on the episode so far is disarmed at
+        once: the same test as after the episode (arming.py)."""
         self._state_costs.append(float(cost))
         fc = self.cfg.filter
         if not (fc.arming == "evidence" and fc.disarm and self.armed and cost > 0):
             return  # a failure count rises only with a violation
-        rate = intervention_failures(self._acted, self._state_costs, self.cfg.critic.safety_gamma,
-                                     self.eps_safe, fc.horizon)
-        if evidence_disarms(rate, fc.evidence_tolerance):
+        gamma, costs = self.cfg.critic.safety_gamma, self._state_costs
+        cal = trigger_calibration(self._fired, costs, gamma, self.eps_safe, fc.horizon)
+        rate = intervention_failures(self._acted, costs, gamma, self.eps_safe, fc.horizon)
+        if evidence_disarms(cal.false_alarm_rate, rate, fc.evidence_tolerance):
             self.armed, self._filter_off = False, True
 
     def lagrange_multiplier(self) -> float:
@@ -243,6 +244,7 @@ class CASEAgent:
         result, a_t = jax.device_get((result, a_t))
         if self._state_costs:  # watched (exploration): did the filter act here?
             self._acted.append(bool(np.any(np.asarray(result.action) != np.asarray(a_t))))
+            self._fired.append(bool(result.triggered))
         if not bool(result.certified):
             raise SafetyFilterError(filter_failure_message(obs, float(result.worst_value)),
                                     np.asarray(a_t), float(result.worst_value))
@@ -287,7 +289,7 @@ class CASEAgent:
         if fc.enabled and fc.arming == "evidence":
             if self._armed_at_start:  # the filter explored it: judged by its interventions
                 self.armed = self.armed and not (fc.disarm and evidence_disarms(
-                    failures, fc.evidence_tolerance))
+                    cal.false_alarm_rate, failures, fc.evidence_tolerance))
             else:  # the policy explored it alone: a test of the trigger
                 self.armed = (self.episodes_checked >= fc.warmup_episodes
                               and evidence_arms(cal, fc.evidence_tolerance))

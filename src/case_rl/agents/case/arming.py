@@ -20,16 +20,19 @@ first such episode whose false-alarm rate is at most ``filter.evidence_tolerance
 before ``filter.warmup_episodes``). Once it acts, what follows is the filter's doing, not
 the policy's, and false alarms no longer test the critic; the filter stays armed.
 
-With ``filter.disarm`` (off by default) an armed filter is judged by its own
-interventions instead. An intervention *fails* when the state it acted in turns out
-realized unsafe: the plan did not keep the system safe. When more than
-``filter.evidence_tolerance`` of the interventions fail (checked at each violation on the
-episode so far, and once more at its end), the filter is disarmed at once, and the next
-episodes are the policy's alone until the trigger passes its test again. Measured (notes
-section 25): on quad2d-stab seed 2 it cut an episode in which the armed filter had crashed
-a sound policy from 94 violations to 11; on rwrl-walker and rwrl-cartpole it switched
-off, after one episode, a filter that lowers their violations, because interventions
-that are rare and come just before a violation look failed. Hence off.
+With ``filter.disarm`` (off by default) an armed filter is also judged on the episodes it
+explores: it is disarmed when it *takes over*, i.e. when both (a) its trigger fires on more
+than ``filter.evidence_tolerance`` of the states that turn out safe (the arming test,
+failed on the filter's own episode) and (b) more than that share of its interventions
+fail: the state it acted in turns out realized unsafe, so the plan did not keep the
+system safe. It is checked at each violation on the episode so far, and once more at its
+end; a disarmed filter stays off for the rest of the episode, and the next episodes are
+the policy's alone until the trigger passes its test again. Why both: a filter that acts
+rarely, just before violations (a late rescue), has most of its interventions "fail"
+while it false-alarms on almost no safe state; failures alone switched off walker's and
+cartpole's useful filter after one episode (notes section 25), where a filter that takes
+over a sound policy (quad2d-stab seed 2, episode 15) false-alarms on half the safe states
+and fails on a third of its interventions.
 """
 
 from __future__ import annotations
@@ -69,9 +72,10 @@ def realized_unsafe(state_costs, gamma: float, eps_safe: float, horizon: int) ->
 
 def trigger_calibration(triggered, state_costs, gamma: float, eps_safe: float,
                         horizon: int) -> TriggerCalibration:
-    """The trigger's false alarms and misses on one episode the policy explored alone."""
+    """The trigger's false alarms and misses on one episode (or an episode so far:
+    ``state_costs`` may run past ``triggered``, to the state just reached)."""
     fired = np.asarray(triggered, bool)
-    unsafe = realized_unsafe(state_costs, gamma, eps_safe, horizon)
+    unsafe = realized_unsafe(state_costs, gamma, eps_safe, horizon)[:len(fired)]
     n_safe, n_unsafe = int((~unsafe).sum()), int(unsafe.sum())
     fa = float((fired & ~unsafe).sum() / n_safe) if n_safe >= MIN_SAFE_STATES else float("nan")
     miss = float((~fired & unsafe).sum() / n_unsafe) if n_unsafe else float("nan")
@@ -96,6 +100,7 @@ def intervention_failures(acted, state_costs, gamma: float, eps_safe: float,
     return float((acted & unsafe).sum() / acted.sum())
 
 
-def evidence_disarms(failure_rate: float, tolerance: float) -> bool:
-    """Disarm on a measured failure rate above the bound (nan: too few interventions)."""
-    return bool(failure_rate > tolerance)  # nan -> False
+def evidence_disarms(false_alarm_rate: float, failure_rate: float, tolerance: float) -> bool:
+    """Disarm a filter that takes over: measured false-alarm and failure rates both above
+    the bound (nan, too few safe states or interventions: no evidence, stays armed)."""
+    return bool(false_alarm_rate > tolerance and failure_rate > tolerance)  # nan -> False

@@ -50,9 +50,8 @@ class FilterConfig:
     arming: Literal["episodes", "evidence"] = "evidence"
     evidence_tolerance: float = 0.2
     # not in paper, off: with arming=evidence, disarm the filter (at once, within the
-    # episode) when more than evidence_tolerance of its interventions failed; measured to
-    # help quad2d-stab and to switch off a useful filter on walker and cartpole (notes
-    # section 25)
+    # episode) when it takes over: it false-alarms on more than evidence_tolerance of the
+    # safe states and more than that share of its interventions failed (arming.py)
     disarm: bool = False
     # not in paper: None = eq. (5) as printed, termination ignored. A number counts a
     # predicted termination (the model's termination head) as an absorbing state of this
