@@ -1,6 +1,7 @@
 """Trace the next exploration episode of a CASE run from its checkpoint, step by step.
 
     python scripts/trace_filter_episode.py RUN_DIR [--no-filter] [--out trace.json]
+                                           [--set KEY=VALUE ...]
 
 Resumes RUN_DIR's checkpoint in a copy (the run itself is not touched) and explores the
 episode the run would explore next, with the same parameters and key: the same episode the
@@ -8,7 +9,8 @@ run has (or its no-filter twin, with ``--no-filter``). Per step it records the s
 policy's sampled action and the applied one, the trigger (eq. 4) with the worst member's
 value, eq. (5) of the policy's rollout and of the applied plan, every critic member's
 value at the state, the real cost, and the realized safety value C_t (the discounted
-costs that followed). Used for docs/notes/defaults-across-tasks.md, section 25.
+costs that followed). ``--set`` changes the config for the traced episode only (e.g. a
+filter setting, on the same parameters). Used for docs/notes/defaults-across-tasks.md, section 25.
 """
 
 from __future__ import annotations
@@ -36,10 +38,12 @@ def main() -> None:
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--no-filter", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
     copy = Path(tempfile.mkdtemp()) / "run"
     shutil.copytree(args.run_dir, copy)
-    cfg = read_config(copy / "config.json").with_overrides(["train.total_steps=10000000"])
+    cfg = read_config(copy / "config.json").with_overrides(
+        ["train.total_steps=10000000", *args.set])
     trainer = Trainer(cfg, copy, show_progress=False, tensorboard=False)
     assert checkpoint.maybe_resume(trainer), "no checkpoint"
     agent, p = trainer.agent, trainer.agent.params

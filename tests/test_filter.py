@@ -155,3 +155,27 @@ def test_counting_termination_keeps_the_plan_from_ending_the_episode():
     out = safety_filter(jnp.array([0.5]), S0, K, W, FNS_TERM, cfg, eps_safe=2.0)
     assert bool(out.triggered)
     assert float(out.plan_objective) < float(out.base_objective)
+
+
+@pytest.mark.parametrize("bias,clipped", [(-3.0, 0.0), (4.0, 4.0), (50.0, 10.0)])
+def test_clip_values_bounds_what_the_filter_reads_to_the_safety_range(bias, clipped):
+    # a safety critic that outputs `bias` everywhere; with filter.clip_values the filter
+    # reads it within [0, 1 / (1 - gamma_safe)] = [0, 10] at Table 3's gamma_safe 0.9
+    import equinox as eqx
+    from conftest import TINY
+
+    from case_rl.agents.case import CASEConfig
+    from case_rl.agents.case.agent import CASEAgent, filter_fns
+
+    def reads(clip: bool, value: float):
+        cfg = CASEConfig().with_overrides(TINY + [f"filter.clip_values={str(clip).lower()}"])
+        agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
+        last = agent.params.safety.layers[-1]
+        p = eqx.tree_at(lambda q: (q.safety.layers[-1].weight, q.safety.layers[-1].bias),
+                        agent.params, (jnp.zeros_like(last.weight), jnp.full_like(last.bias, value)))
+        member = jax.tree_util.tree_map(lambda x: x[0] if eqx.is_array(x) else x, p.safety)
+        return float(filter_fns(p, cfg).safety_value(member, jnp.zeros(6)))
+
+    assert reads(False, bias) == pytest.approx(bias)
+    assert reads(True, bias) == pytest.approx(clipped)
+    assert np.isnan(reads(True, float("nan")))  # a NaN still fails closed

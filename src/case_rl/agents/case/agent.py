@@ -62,11 +62,18 @@ from case_rl.models.training import data_scale_hint, train_model_phase
 
 
 def filter_fns(params: CASEParams, cfg: CASEConfig) -> FilterFns:
-    """The learned system as the filter sees it: mean dynamics, safety critic, mean policy."""
+    """The learned system as the filter sees it: mean dynamics, safety critic (clipped to
+    its range with ``filter.clip_values``; NaN stays NaN, so the filter still fails
+    closed), mean policy."""
+    top = 1.0 / (1.0 - cfg.critic.safety_gamma)
+
+    def safety_value(critic_i, s):
+        v = apply_mlp(critic_i, critic_inputs(s, params.stats, cfg.critic))[..., 0]
+        return jnp.clip(v, 0.0, top) if cfg.filter.clip_values else v
+
     return FilterFns(
         dynamics=lambda net_i, s, a: predict_next_mean(net_i, params.stats, s, a, cfg.model),
-        safety_value=lambda critic_i, s: apply_mlp(
-            critic_i, critic_inputs(s, params.stats, cfg.critic))[..., 0],
+        safety_value=safety_value,
         policy=lambda s: policy_mean_action(params.policy, s, cfg.actor, params.stats),
         dynamics_with_termination=lambda net_i, s, a: _next_and_termination(
             predict_member(net_i, params.stats, s, a, cfg.model)))

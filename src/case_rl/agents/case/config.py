@@ -53,6 +53,11 @@ class FilterConfig:
     # episode) when it takes over: it false-alarms on more than evidence_tolerance of the
     # safe states and more than that share of its interventions failed (arming.py)
     disarm: bool = False
+    # not in paper, off: the filter (eqs. 4-5) reads each safety-critic member's value
+    # clipped to its range [0, 1 / (1 - safety_gamma)], where a discounted sum of {0, 1}
+    # costs lies; unclipped, eq. (5)'s plans descend to where the critic extrapolates
+    # below 0 (docs/notes/defaults-across-tasks.md, sections 25 and 27)
+    clip_values: bool = False
     # not in paper: None = eq. (5) as printed, termination ignored. A number counts a
     # predicted termination (the model's termination head) as an absorbing state of this
     # safety value, in the trigger and in eq. (5): 10 = 1 / (1 - safety_gamma) rates it a
