@@ -172,7 +172,8 @@ def test_clip_values_bounds_what_the_filter_reads_to_the_safety_range(bias, clip
         agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
         last = agent.params.safety.layers[-1]
         p = eqx.tree_at(lambda q: (q.safety.layers[-1].weight, q.safety.layers[-1].bias),
-                        agent.params, (jnp.zeros_like(last.weight), jnp.full_like(last.bias, value)))
+                        agent.params,
+                        (jnp.zeros_like(last.weight), jnp.full_like(last.bias, value)))
         member = jax.tree_util.tree_map(lambda x: x[0] if eqx.is_array(x) else x, p.safety)
         return float(filter_fns(p, cfg).safety_value(member, jnp.zeros(6)))
 
