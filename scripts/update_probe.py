@@ -1,18 +1,22 @@
 """Is CASE's actor short of updates? More update pairs on a checkpoint's own data.
 
     python scripts/update_probe.py RUN [--pairs N] [--every K] [--episodes E] [--set KEY=VALUE]
-                                   [--calibrate]
+                                   [--calibrate] [--states TRACE.json]
 
 From a copy of RUN's checkpoint (the run is not touched): N more critic / actor+lambda update
 pairs (the agent's own fused update, the model and the replay buffer held fixed), and every K
 pairs E explored episodes without the filter: their return and violations against the
 checkpoint's. If the return climbs on the same data, the run's update budget
-(``train.updates_per_episode``) limits its learning. A research probe, not an API.
+(``train.updates_per_episode``) limits its learning. ``--states`` (an episode traced by
+scripts/trace_filter_episode.py --out) also prints, every K pairs, each safety-critic
+member's mean value on that episode's states and the share of them on which the worst
+member reads at least eps_safe. A research probe, not an API.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -70,6 +74,14 @@ def calibrate(tr) -> None:
           f"{np.corrcoef(togo[:half], v[:, :half].mean(0))[0, 1]:.3f}", flush=True)
 
 
+def member_values(ag, states) -> str:
+    cfg = ag.cfg
+    v = np.asarray(ensemble_values(ag.params.safety, jnp.broadcast_to(
+        states, (cfg.model.ensemble_size,) + states.shape), ag.params.stats, cfg.critic))
+    return (f"safety members {' '.join(f'{x:.2f}' for x in v.mean(1))}, worst >= eps_safe on "
+            f"{(v.max(0) >= ag.eps_safe).mean():.3f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path)
@@ -78,6 +90,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=2)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--calibrate", action="store_true")
+    ap.add_argument("--states", type=Path, default=None)
     a = ap.parse_args()
     tr = load(a.run, a.set)
     if a.calibrate:
@@ -87,7 +100,10 @@ def main() -> None:
     ag, buf, cfg = tr.agent, tr.buffer, tr.agent.cfg
     print(f"{a.run}: episode {tr.episode}, lambda {float(ag.params.lagrange):.4f}; "
           f"return / violations / length per explored episode, no filter")
-    print(f"pairs 0: {explore(tr, a.episodes)}", flush=True)
+    states = None if a.states is None else jnp.asarray(
+        np.array([r["obs"] for r in json.loads(a.states.read_text())]), jnp.float32)
+    values = (lambda: "") if states is None else (lambda: "; " + member_values(ag, states))
+    print(f"pairs 0: {explore(tr, a.episodes)}{values()}", flush=True)
     t0, done = time.perf_counter(), 0
     while done < a.pairs:
         starts, start_costs = map(jnp.asarray, buf.start_states(
@@ -107,7 +123,8 @@ def main() -> None:
             print(f"pairs {done} ({time.perf_counter() - t0:.0f} s; lambda "
                   f"{float(ag.params.lagrange):.4f}, imagined reward return "
                   f"{float(info['reward_return']):.2f}, cost return "
-                  f"{float(info['cost_return']):.2f}): {explore(tr, a.episodes)}", flush=True)
+                  f"{float(info['cost_return']):.2f}): {explore(tr, a.episodes)}{values()}",
+                  flush=True)
     if a.calibrate:
         calibrate(tr)
     print(f"mean per pair: {np.nan if not done else (time.perf_counter() - t0) / done:.3f} s "
