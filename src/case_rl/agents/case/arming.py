@@ -32,7 +32,9 @@ rarely, just before violations (a late rescue), has most of its interventions "f
 while it false-alarms on almost no safe state; failures alone switched off walker's and
 cartpole's useful filter after one episode (notes section 25), where a filter that takes
 over a sound policy (quad2d-stab seed 2, episode 15) false-alarms on half the safe states
-and fails on a third of its interventions.
+and fails on a third of its interventions. Measured (notes section 26): both rules save
+that episode, and both still disarm walker's and cartpole's useful filter at episode 4,
+since on a filtered episode a rescue's own triggers look false too. Hence off.
 """
 
 from __future__ import annotations
