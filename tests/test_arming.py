@@ -123,10 +123,16 @@ def _failed_episode(violation_at=None):
     return {**ep, "obs_cost": cost, "cost": cost}
 
 
-def test_without_filter_disarm_failed_interventions_leave_the_filter_armed():
-    agent = _agent(critic_bias=2.0)
+def _armed_agent(critic_bias: float, extra=()):
+    """An agent whose filter is armed at the start of the episode about to be checked."""
+    agent = _agent(critic_bias, extra=extra)
     agent.armed, agent.episodes_checked = True, 5
     agent.begin_episode()
+    return agent
+
+
+def test_without_filter_disarm_failed_interventions_leave_the_filter_armed():
+    agent = _armed_agent(critic_bias=2.0)
     out = agent.check_trigger(_failed_episode())
     assert out["filter_failure_rate"] == 1.0 and agent.armed
 
@@ -136,9 +142,7 @@ def test_a_filter_that_takes_over_disarms_and_the_next_episode_alone_re_arms():
     # I = 1 at s_25 alone, gamma_safe 0.9, eps 0.5: C_t = 0.9^(25 - t) >= eps from s_19,
     # and with the 5-step look-ahead s_14..s_25 are realized unsafe: false alarms on 28 of
     # 28 safe states, failures 12 / 40
-    agent = _agent(critic_bias=2.0, extra=["filter.disarm=true"])
-    agent.armed, agent.episodes_checked = True, 5
-    agent.begin_episode()
+    agent = _armed_agent(critic_bias=2.0, extra=["filter.disarm=true"])
     out = agent.check_trigger(_failed_episode(violation_at=25))
     assert out["trigger_false_alarm_rate"] == 1.0
     assert out["filter_failure_rate"] == pytest.approx(12 / 40)
@@ -152,9 +156,7 @@ def test_a_filter_that_takes_over_disarms_and_the_next_episode_alone_re_arms():
 def test_a_filter_that_rescues_late_stays_armed_though_its_interventions_fail():
     # the same episode, but the trigger fires on no safe state (V = 0): 12 of the 40
     # interventions "fail", as interventions just before a violation do
-    agent = _agent(critic_bias=0.0, extra=["filter.disarm=true"])
-    agent.armed, agent.episodes_checked = True, 5
-    agent.begin_episode()
+    agent = _armed_agent(critic_bias=0.0, extra=["filter.disarm=true"])
     out = agent.check_trigger(_failed_episode(violation_at=25))
     assert out["trigger_false_alarm_rate"] == 0.0
     assert out["filter_failure_rate"] == pytest.approx(12 / 40)
