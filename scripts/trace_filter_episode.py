@@ -10,7 +10,8 @@ policy's sampled action and the applied one, the trigger (eq. 4) with the worst 
 value, eq. (5) of the policy's rollout and of the applied plan, every critic member's
 value at the state, the real cost, and the realized safety value C_t (the discounted
 costs that followed). ``--set`` changes the config for the traced episode only (e.g. a
-filter setting, on the same parameters). Used for docs/notes/defaults-across-tasks.md, section 25.
+filter setting, on the same parameters). Used for docs/notes/defaults-across-tasks.md,
+sections 25 and 27.
 """
 
 from __future__ import annotations

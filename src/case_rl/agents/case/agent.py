@@ -282,8 +282,9 @@ class CASEAgent:
         """The trigger's false alarms and misses on an episode (arming.py) with the
         parameters that explored it (before they learn from it, so the check is out of
         sample); under filter.arming=evidence arms the filter when the check passes on an
-        episode the policy explored alone, and with filter.disarm disarms it when too many
-        of its interventions in an episode it explored failed."""
+        episode the policy explored alone, and with filter.disarm disarms it when, on an
+        episode it explored, it took over (false alarms and failed interventions both
+        above evidence_tolerance)."""
         fc, n = self.cfg.filter, len(transitions["obs"])
         (obs, act), weights = padded_episode(transitions, ("obs", "policy_act"))
         fired = np.asarray(self._triggers(self.params, jnp.asarray(obs), jnp.asarray(act),
