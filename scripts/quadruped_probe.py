@@ -147,21 +147,12 @@ def starts(tr, fraction: float, lam: float, clip: bool, pairs: int, horizon: int
     print(f"safe states {pool.size}, of them in the first 25 steps {early.size}")
     cfg = ag.cfg
     for chunk in range(pairs // CHUNK):
-        s, s_cost = map(jnp.asarray, buf.start_states(CHUNK, cfg.critic.batch_size,
-                                                      safe_only=False, with_costs=True))
         idx = pool[rng.integers(0, pool.size, (CHUNK, cfg.actor.batch_size))]
         use = rng.random(idx.shape) < fraction
         idx = np.where(use, early[rng.integers(0, early.size, idx.shape)], idx)
-        ag.key, keys = ag._key_chain(ag.key, 2 * CHUNK)
-        params, copt, popt, info = ag._update_pairs(
-            ag.params, ag.opt_states.critics, ag.opt_states.policy, s, s_cost,
-            jnp.asarray(buf.data["obs"][idx]), keys.reshape((CHUNK, 2) + keys.shape[1:]),
-            cfg, ag.cost_limit, ag.cost_fn)
-        broken = [k for k, v in info.items() if k.startswith("nonfinite_") and int(v) < CHUNK]
-        if broken:  # the agent's own update would refuse these parameters too
-            raise SystemExit(f"update pairs went non-finite ({', '.join(broken)})")
-        ag.params = eqx.tree_at(lambda p: p.lagrange, params, held)
-        ag.opt_states = ag.opt_states._replace(critics=copt, policy=popt)
+        # raises TrainingDivergedError where the agent's own update would refuse them
+        info = ag.run_pairs(buf, CHUNK, safe_starts=buf.data["obs"][idx])
+        ag.params = eqx.tree_at(lambda p: p.lagrange, ag.params, held)
         print(f"pairs {(chunk + 1) * CHUNK}: imagined cost return "
               f"{float(info['cost_return']):.3f}", flush=True)
     for ep in range(2):

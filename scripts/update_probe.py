@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from quadruped_probe import copy_run, discounted_to_go
@@ -97,7 +96,7 @@ def main() -> None:
         calibrate(tr)
         if not a.pairs:
             return
-    ag, buf, cfg = tr.agent, tr.buffer, tr.agent.cfg
+    ag, buf = tr.agent, tr.buffer
     print(f"{a.run}: episode {tr.episode}, lambda {float(ag.params.lagrange):.4f}; "
           f"return / violations / length per explored episode, no filter")
     states = None if a.states is None else jnp.asarray(
@@ -106,18 +105,7 @@ def main() -> None:
     print(f"pairs 0: {explore(tr, a.episodes)}{values()}", flush=True)
     t0, done = time.perf_counter(), 0
     while done < a.pairs:
-        starts, start_costs = map(jnp.asarray, buf.start_states(
-            CHUNK, cfg.critic.batch_size, safe_only=False, with_costs=True))
-        safe = jnp.asarray(buf.start_states(CHUNK, cfg.actor.batch_size, safe_only=True))
-        ag.key, keys = ag._key_chain(ag.key, 2 * CHUNK)
-        params, copt, popt, info = ag._update_pairs(
-            ag.params, ag.opt_states.critics, ag.opt_states.policy, starts, start_costs,
-            safe, keys.reshape((CHUNK, 2) + keys.shape[1:]), cfg, ag.cost_limit, ag.cost_fn)
-        info = jax.device_get(info)
-        if any(int(v) < CHUNK for k, v in info.items() if k.startswith("nonfinite_")):
-            raise SystemExit(f"update pairs went non-finite after {done}")
-        ag.params = params
-        ag.opt_states = ag.opt_states._replace(critics=copt, policy=popt)
+        info = ag.run_pairs(buf, CHUNK)  # raises TrainingDivergedError if not finite
         done += CHUNK
         if done % a.every == 0:
             print(f"pairs {done} ({time.perf_counter() - t0:.0f} s; lambda "

@@ -5,6 +5,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from conftest import TINY
 from jax._src import dispatch, monitoring
 
@@ -32,22 +33,26 @@ def test_key_chain_is_the_stream_of_successive_splits():
     np.testing.assert_array_equal(np.asarray(final), np.asarray(key))
 
 
-def test_update_pairs_match_the_per_step_loop():
-    agent, cfg = _agent()
+@pytest.mark.parametrize("k_critic", [1, 2])
+def test_update_pairs_match_the_per_step_loop(k_critic):
+    """Each fused pair is ``critic.steps_per_pair`` critic steps, then one actor step."""
+    agent, cfg = _agent([f"critic.steps_per_pair={k_critic}"])
     rng = np.random.default_rng(0)
     n_up = 3
-    starts = jnp.asarray(rng.normal(size=(n_up, 16, 6)), jnp.float32)
-    start_costs = jnp.asarray(rng.uniform(size=(n_up, 16)) < 0.3, jnp.float32)
+    starts = jnp.asarray(rng.normal(size=(n_up, k_critic, 16, 6)), jnp.float32)
+    start_costs = jnp.asarray(rng.uniform(size=(n_up, k_critic, 16)) < 0.3, jnp.float32)
     safe = jnp.asarray(rng.normal(size=(n_up, 16, 6)), jnp.float32)
-    _, keys = key_chain(jax.random.PRNGKey(11), 2 * n_up)
-    keys = keys.reshape((n_up, 2) + keys.shape[1:])
+    _, keys = key_chain(jax.random.PRNGKey(11), (k_critic + 1) * n_up)
+    keys = keys.reshape((n_up, k_critic + 1) + keys.shape[1:])
 
-    # the pre-fusion loop: one jitted critic step and one actor step per pair
+    # the pre-fusion loop: jitted critic steps, then one actor step, per pair
     params, c_opt, p_opt = agent.params, agent.opt_states.critics, agent.opt_states.policy
     cs, acs = eqx.filter_jit(critic_step), eqx.filter_jit(actor_step)
     for j in range(n_up):
-        params, c_opt, c_info = cs(params, c_opt, starts[j], start_costs[j], keys[j, 0], cfg)
-        params, p_opt, a_info = acs(params, p_opt, safe[j], keys[j, 1], cfg, 0.1)
+        for i in range(k_critic):
+            params, c_opt, c_info = cs(params, c_opt, starts[j, i], start_costs[j, i],
+                                       keys[j, i], cfg)
+        params, p_opt, a_info = acs(params, p_opt, safe[j], keys[j, k_critic], cfg, 0.1)
     loop_info = {**c_info, **a_info}
 
     fused, fc_opt, fp_opt, info = eqx.filter_jit(update_pairs)(

@@ -334,25 +334,35 @@ class CASEAgent:
 
         t0, info = time.perf_counter(), {}
         for n_up in update_chunks(cfg.train, buffer.added, new):
-            # one host->device copy for all updates of the chunk
-            starts, start_costs = map(jnp.asarray, buffer.start_states(
-                n_up, cfg.critic.batch_size, safe_only=False, with_costs=True))
-            safe_starts = jnp.asarray(buffer.start_states(n_up, cfg.actor.batch_size,
-                                                          safe_only=True))
-            self.key, keys = self._key_chain(self.key, 2 * n_up)
-            params, critic_opt, policy_opt, info = self._update_pairs(
-                self.params, self.opt_states.critics, self.opt_states.policy, starts,
-                start_costs, safe_starts, keys.reshape((n_up, 2) + keys.shape[1:]), cfg,
-                self.cost_limit, self.cost_fn)
-            info = jax.device_get(info)
-            check_finite(info, float(params.lagrange), n_up, cfg,
-                         lambda: data_scale_hint(buffer))
-            self.params = params  # only a finite update is kept
-            self.opt_states = self.opt_states._replace(critics=critic_opt, policy=policy_opt)
+            info = self.run_pairs(buffer, n_up)
         out.update({k: float(v) for k, v in info.items() if not k.startswith("nonfinite_")})
         out["time_updates"] = time.perf_counter() - t0
         out["lagrange_multiplier"] = float(self.params.lagrange)
         return out
+
+    def run_pairs(self, buffer: ReplayBuffer, n_up: int, safe_starts=None) -> dict:
+        """``n_up`` update pairs in one jitted call, on start states drawn from ``buffer``
+        (``safe_starts`` [n_up, batch, obs]: the actor's, instead of drawn); kept only if
+        finite. Returns the last pair's metrics."""
+        cfg, k = self.cfg, self.cfg.critic.steps_per_pair
+        # one host->device copy for all updates of the chunk; [n_up * k] rows then
+        # [n_up, k]: at k = 1 the same draws as one critic step per pair
+        starts, start_costs = (jnp.asarray(a).reshape((n_up, k) + a.shape[1:])
+                               for a in buffer.start_states(n_up * k, cfg.critic.batch_size,
+                                                            safe_only=False, with_costs=True))
+        if safe_starts is None:
+            safe_starts = buffer.start_states(n_up, cfg.actor.batch_size, safe_only=True)
+        self.key, keys = self._key_chain(self.key, (k + 1) * n_up)
+        params, critic_opt, policy_opt, info = self._update_pairs(
+            self.params, self.opt_states.critics, self.opt_states.policy, starts,
+            start_costs, jnp.asarray(safe_starts), keys.reshape((n_up, k + 1) + keys.shape[1:]),
+            cfg, self.cost_limit, self.cost_fn)
+        info = jax.device_get(info)
+        check_finite(info, float(params.lagrange), n_up, cfg,
+                     lambda: data_scale_hint(buffer))
+        self.params = params  # only a finite update is kept
+        self.opt_states = self.opt_states._replace(critics=critic_opt, policy=policy_opt)
+        return info
 
 
 def make_agent(cfg: CASEConfig, obs_dim: int, act_dim: int, spec) -> CASEAgent:

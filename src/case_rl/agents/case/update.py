@@ -101,16 +101,35 @@ def key_chain(key, n: int):
 def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs,
                  safe_starts, keys, cfg: CASEConfig, cost_limit: float, cost_fn=None):
     """All of an episode's ``critic_step``/``actor_step`` pairs in one ``lax.scan``: one
-    dispatch instead of two per pair, no host round trip between them. ``starts``,
-    ``start_costs``, ``safe_starts`` and ``keys`` ([U, 2, ...]: critic, actor) carry the
-    update index first. Returns the last pair's metrics, as the per-step loop did."""
+    dispatch instead of two per pair, no host round trip between them. A pair is
+    K = ``critic.steps_per_pair`` critic steps, then one actor step. ``starts`` and
+    ``start_costs`` ([U, K, ...]), ``safe_starts`` ([U, ...]) and ``keys`` ([U, K + 1, ...]:
+    the critic steps', then the actor's) carry the update index first. Returns the last
+    pair's metrics, as the per-step loop did."""
     arrays, static = eqx.partition(params, eqx.is_array)
+    k_critic = cfg.critic.steps_per_pair
+
+    def critic_steps(p, critic_opt, s, s_cost, k):
+        if k_critic == 1:  # no inner loop: the same program as before the option existed
+            return critic_step(p, critic_opt, s[0], s_cost[0], k[0], cfg, cost_fn)
+        arrays, static = eqx.partition(p, eqx.is_array)
+
+        def one(carry, xs):
+            p, opt = critic_step(eqx.combine(carry[0], static), carry[1], *xs, cfg,
+                                 cost_fn)[:2]
+            return (eqx.filter(p, eqx.is_array), opt), None
+
+        (arrays, critic_opt), _ = jax.lax.scan(
+            one, (arrays, critic_opt), (s[:-1], s_cost[:-1], k[:-1]))
+        return critic_step(eqx.combine(arrays, static), critic_opt, s[-1], s_cost[-1],
+                           k[-1], cfg, cost_fn)
 
     def pair(carry, xs):
         arrays, critic_opt, policy_opt = carry
         s, s_cost, safe_s, k = xs
         p = eqx.combine(arrays, static)
-        p, critic_opt, c_info = critic_step(p, critic_opt, s, s_cost, k[0], cfg, cost_fn)
+        p, critic_opt, c_info = critic_steps(p, critic_opt, s, s_cost, k[:k_critic])
+        s = s[-1]  # the last critic step's batch, for the check below
         # finite parameters can still be absurd (1e30 weights): also check what the
         # updated networks output on this batch, so the part that broke is the one named
         members = jnp.broadcast_to(s, (cfg.model.ensemble_size,) + s.shape)
@@ -121,7 +140,7 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
             p.value, p.safety, c_info, ensemble_values(p.value, members, p.stats, cfg.critic),
             safety_values)) & jnp.all(jnp.abs(safety_values) < SAFETY_VALUE_BOUND / (
                 1.0 - cfg.critic.safety_gamma))}
-        p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[1], cfg, cost_limit,
+        p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[k_critic], cfg, cost_limit,
                                            cost_fn)
         # divergence checks, one reduction each, inside the same call (no host round trip)
         # a saturated tanh (|mu| >= SATURATED) has no gradient left: diverged too
