@@ -128,9 +128,12 @@ def test_update_chunks_keep_the_rate_over_episodes_of_any_length():
     assert sum(chunks) * 25 == int(0.1 * 600 / 25) * 25  # 50 pairs owed after 600 steps
 
 
-def test_updates_per_step_runs_without_recompiling(tmp_path):
-    """Episodes of different lengths share one compiled update call per chunk."""
-    trainer, lowered = _compiled_after_warm_up(tmp_path, ["train.updates_per_step=0.2"])
+@pytest.mark.parametrize("extra", [[], ["critic.steps_per_pair=2"]])
+def test_updates_per_step_runs_without_recompiling(tmp_path, extra):
+    """Episodes of different lengths share one compiled update call per chunk (with one
+    critic step per pair, and with two: the agent's draws for them, end to end)."""
+    trainer, lowered = _compiled_after_warm_up(tmp_path, ["train.updates_per_step=0.2",
+                                                          *extra])
     assert lowered == [], f"compiled again after warm-up: {lowered}"
     assert trainer.buffer.added == trainer.env_steps
 
