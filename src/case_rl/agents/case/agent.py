@@ -355,8 +355,8 @@ class CASEAgent:
         self.key, keys = self._key_chain(self.key, (k + 1) * n_up)
         params, critic_opt, policy_opt, info = self._update_pairs(
             self.params, self.opt_states.critics, self.opt_states.policy, starts,
-            start_costs, jnp.asarray(safe_starts), keys.reshape((n_up, k + 1) + keys.shape[1:]),
-            cfg, self.cost_limit, self.cost_fn)
+            start_costs, jnp.asarray(safe_starts),
+            keys.reshape((n_up, k + 1) + keys.shape[1:]), cfg, self.cost_limit, self.cost_fn)
         info = jax.device_get(info)
         check_finite(info, float(params.lagrange), n_up, cfg,
                      lambda: data_scale_hint(buffer))

@@ -110,16 +110,16 @@ class CriticConfig:
     # not in paper: share of critic start states moved by 1..filter.plan_steps random
     # actions, so the critic is trained where eq. (5)'s plans take it
     random_action_starts: float = 0.0
-    # not in paper: critic steps per update pair (one actor step). More than 1 lets the
-    # safety critics shed a stale bootstrap offset faster than the actor moves
+    # not in paper: critic steps per update pair (one actor step), for the safety
+    # critics' stale bootstrap offsets; 2 helped quad2d-stab and hurt Hopper, so 1
     # (docs/notes/defaults-across-tasks.md section 29)
     steps_per_pair: int = 1
 
     def validate(self) -> None:
         if not 0.0 <= self.random_action_starts <= 1.0:
             raise ConfigError("critic.random_action_starts must lie in [0, 1]")
-        _positive(self, "horizon", "steps_per_pair", "hidden_layers", "hidden_units", "batch_size",
-                  "learning_rate", "grad_clip")
+        _positive(self, "horizon", "steps_per_pair", "hidden_layers", "hidden_units",
+                  "batch_size", "learning_rate", "grad_clip")
         _unit(self, "gamma", "td_lambda", "safety_gamma", "safety_td_lambda", "polyak")
 
 

@@ -140,8 +140,8 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
             p.value, p.safety, c_info, ensemble_values(p.value, members, p.stats, cfg.critic),
             safety_values)) & jnp.all(jnp.abs(safety_values) < SAFETY_VALUE_BOUND / (
                 1.0 - cfg.critic.safety_gamma))}
-        p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[k_critic], cfg, cost_limit,
-                                           cost_fn)
+        p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[k_critic], cfg,
+                                           cost_limit, cost_fn)
         # divergence checks, one reduction each, inside the same call (no host round trip)
         # a saturated tanh (|mu| >= SATURATED) has no gradient left: diverged too
         finite["actor"] = all_finite((p.policy, a_info)) & jnp.all(jnp.abs(
