@@ -115,14 +115,13 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
         arrays, static = eqx.partition(p, eqx.is_array)
 
         def one(carry, xs):
-            p, opt = critic_step(eqx.combine(carry[0], static), carry[1], *xs, cfg,
-                                 cost_fn)[:2]
-            return (eqx.filter(p, eqx.is_array), opt), None
+            p, opt, info = critic_step(eqx.combine(carry[0], static), carry[1], *xs, cfg,
+                                       cost_fn)
+            return (eqx.filter(p, eqx.is_array), opt), info
 
-        (arrays, critic_opt), _ = jax.lax.scan(
-            one, (arrays, critic_opt), (s[:-1], s_cost[:-1], k[:-1]))
-        return critic_step(eqx.combine(arrays, static), critic_opt, s[-1], s_cost[-1],
-                           k[-1], cfg, cost_fn)
+        (arrays, critic_opt), infos = jax.lax.scan(one, (arrays, critic_opt), (s, s_cost, k))
+        return (eqx.combine(arrays, static), critic_opt,
+                jax.tree_util.tree_map(lambda x: x[-1], infos))  # the last step's losses
 
     def pair(carry, xs):
         arrays, critic_opt, policy_opt = carry
