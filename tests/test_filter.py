@@ -180,3 +180,39 @@ def test_clip_values_bounds_what_the_filter_reads_to_the_safety_range(bias, clip
     assert reads(False, bias) == pytest.approx(bias)
     assert reads(True, bias) == pytest.approx(clipped)
     assert np.isnan(reads(True, float("nan")))  # a NaN still fails closed
+
+
+def test_worst_rank_reads_the_kth_worst_member_in_eq4_and_eq5():
+    values = jnp.array([[0.1, 0.9], [0.3, 0.6], [0.2, 0.4]])  # [members, steps]
+    np.testing.assert_allclose(aggregate_members(values, "max", rank=2), [0.2, 0.6])
+    np.testing.assert_allclose(aggregate_members(values, "max", rank=3), [0.1, 0.4])
+    # one member alone at 0.9 fires the paper's trigger, not one that needs two to agree
+    assert bool(in_recovery_set(values, 0.7, "max"))
+    assert not bool(in_recovery_set(values, 0.7, "max", rank=2))
+    # eq. (5) with two members at rank 2: the better member (k = 0.5) is summed,
+    # 1 + 1.25 + 1.5 + 1.75, and its gradient is half the worst member's (3, 2)
+    plan = jnp.full((2, 1), 0.5)
+    assert float(safety_filter_objective(plan, H, S0, K, W, FNS, "max", None, 2)) == 5.5
+    grad = jax.grad(lambda p: safety_filter_objective(p, H, S0, K, W, FNS, "max", None, 2))(
+        plan)
+    np.testing.assert_allclose(grad[:, 0], [1.5, 1.0])
+
+
+@pytest.mark.parametrize("bad", [jnp.nan, jnp.inf, -jnp.inf])
+def test_worst_rank_does_not_rank_a_non_finite_member_away(bad):
+    values = jnp.array([[0.1, bad], [0.3, 0.2], [0.2, 0.1]])
+    agg = aggregate_members(values, "max", rank=2)
+    assert float(agg[0]) == pytest.approx(0.2) and np.isnan(float(agg[1]))
+    assert bool(in_recovery_set(values, 1e9, "max", rank=2))  # fails closed
+
+
+def test_worst_rank_is_validated():
+    from case_rl.agents.case.config import CASEConfig
+    from case_rl.config import ConfigError
+    with pytest.raises(ConfigError, match="worst_rank"):
+        CASEConfig().with_overrides(["filter.worst_rank=0"])
+    with pytest.raises(ConfigError, match="worst_rank"):
+        CASEConfig().with_overrides(["filter.worst_rank=2", "filter.pessimism=mean"])
+    with pytest.raises(ConfigError, match="ensemble_size"):
+        CASEConfig().with_overrides(["filter.worst_rank=8"])
+    assert CASEConfig().with_overrides(["filter.worst_rank=2"]).filter.worst_rank == 2

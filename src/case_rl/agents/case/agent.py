@@ -109,8 +109,8 @@ def triggers_on_states(params: CASEParams, obs, policy_act, weights, cfg: CASECo
     def one(s, a):
         values, _ = rollout_safety_values(a[None], cfg.filter.horizon, s, params.model,
                                           params.safety, fns, cfg.filter.terminal_value)
-        return reaches_threshold(aggregate_members(values, cfg.filter.pessimism).max(),
-                                 eps_safe)
+        aggregated = aggregate_members(values, cfg.filter.pessimism, cfg.filter.worst_rank)
+        return reaches_threshold(aggregated.max(), eps_safe)
 
     return jax.vmap(one)(obs, policy_act) & (weights > 0)
 

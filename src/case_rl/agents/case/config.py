@@ -40,6 +40,10 @@ class FilterConfig:
     # eps_safe of eq. (4); None = the task's own default (0.5, Table 3).
     eps_safe: float | None = None
     pessimism: Literal["max", "mean"] = "max"
+    # not in paper: with pessimism=max, eqs. (4)-(5) read the k-th worst member, so the
+    # trigger fires only where k members agree; 1 = the paper's worst member. Why the
+    # option: one stale member of seven fired quad2d-stab's takeovers (notes section 27)
+    worst_rank: int = 1
     base_policy_tail: bool = True  # false: planned actions over the whole horizon
     # episodes explored with pi_theta alone before the filter may act: its model and
     # safety critic are untrained before that
@@ -77,6 +81,10 @@ class FilterConfig:
                               f"{self.evidence_tolerance}")
         if self.warmup_episodes < 0:
             raise ConfigError("filter.warmup_episodes must be >= 0")
+        if self.worst_rank < 1 or (self.worst_rank > 1 and self.pessimism != "max"):
+            raise ConfigError(f"filter.worst_rank must be an integer >= 1 (1 = the worst "
+                              f"member, the paper), and > 1 only with filter.pessimism=max; "
+                              f"got {self.worst_rank} with pessimism={self.pessimism}")
         if self.eps_safe is not None and self.eps_safe < 0:
             # V^safe is a discounted sum of costs in {0, 1}: a negative threshold would
             # trigger on every step
@@ -215,6 +223,11 @@ class CASEConfig(Config):
                 "model.ensemble_size=1 with filter.pessimism=max: with one member the worst "
                 "member is the only one and the filter is no longer pessimistic; use "
                 "ensemble_size >= 2, or say so with filter.pessimism=mean")
+        if self.filter.worst_rank > self.model.ensemble_size:
+            raise ConfigError(
+                f"filter.worst_rank ({self.filter.worst_rank}) must be <= "
+                f"model.ensemble_size ({self.model.ensemble_size}): it names a member by "
+                f"its rank, 1 = the worst")
         if self.actor.tail_start >= self.critic.horizon:
             raise ConfigError(
                 f"actor.tail_start ({self.actor.tail_start}) must be < critic.horizon "

@@ -106,20 +106,26 @@ def rollout_safety_values(plan, horizon: int, state, models, critics, fns: Filte
     return eqx.filter_vmap(one_member)(models, critics)
 
 
-def aggregate_members(values, pessimism: str):
-    """V_max^safe (worst member, the paper) or V_mean^safe (appendix A ablation)."""
+def aggregate_members(values, pessimism: str, rank: int = 1):
+    """V_max^safe (worst member, the paper) or V_mean^safe (appendix A ablation), per step
+    over the members' axis 0. ``rank`` k > 1 (``filter.worst_rank``, not in the paper)
+    reads the k-th worst member instead, so eq. (4) fires only where k members agree. A
+    non-finite member makes that step NaN (fail closed: a sort would rank it away)."""
     if pessimism == "max":
-        return values.max(axis=0)
+        if rank == 1:
+            return values.max(axis=0)
+        kth = jnp.sort(values, axis=0)[-rank]
+        return jnp.where(jnp.isfinite(values).all(axis=0), kth, jnp.nan)
     if pessimism == "mean":
         return values.mean(axis=0)
     raise ValueError(f"pessimism must be 'max' or 'mean', got {pessimism!r}")
 
 
-def in_recovery_set(values, eps_safe: float, pessimism: str = "max"):
+def in_recovery_set(values, eps_safe: float, pessimism: str = "max", rank: int = 1):
     """Eq. (4): s_t is in S_recovery when the aggregated value reaches eps_safe anywhere
     along the look-ahead. ``values`` is [B, H + 1]. Written as "not below eps_safe" so
     that a NaN safety value counts as triggered: the filter fails closed, never open."""
-    return reaches_threshold(aggregate_members(values, pessimism).max(), eps_safe)
+    return reaches_threshold(aggregate_members(values, pessimism, rank).max(), eps_safe)
 
 
 def reaches_threshold(worst, eps_safe: float):
@@ -128,12 +134,13 @@ def reaches_threshold(worst, eps_safe: float):
 
 
 def safety_filter_objective(plan, horizon: int, state, models, critics, fns: FilterFns,
-                            pessimism: str = "max", terminal_value: float | None = None):
+                            pessimism: str = "max", terminal_value: float | None = None,
+                            rank: int = 1):
     """Eq. (5): sum over t' = t..t+H of the aggregated safety value (termination counted
     by :func:`count_termination` when ``terminal_value`` is set; not in the paper)."""
     values, _ = rollout_safety_values(plan, horizon, state, models, critics, fns,
                                       terminal_value)
-    return aggregate_members(values, pessimism).sum()
+    return aggregate_members(values, pessimism, rank).sum()
 
 
 def optimise_plan(init_plan, horizon: int, state, models, critics, fns: FilterFns,
@@ -146,7 +153,8 @@ def optimise_plan(init_plan, horizon: int, state, models, critics, fns: FilterFn
     "search" is :func:`step_size_search`. Returns (plan, its objective)."""
     objective = jax.value_and_grad(
         lambda p: safety_filter_objective(p, horizon, state, models, critics, fns,
-                                          cfg.pessimism, cfg.terminal_value))
+                                          cfg.pessimism, cfg.terminal_value,
+                                          cfg.worst_rank))
     if cfg.optimizer == "search":
         return step_size_search(objective, init_plan, cfg, low, high)
     opt = optax.adam(cfg.learning_rate) if cfg.optimizer == "adam" else optax.sgd(
@@ -216,7 +224,7 @@ def safety_filter(policy_action, state, models, critics, fns: FilterFns, cfg: Fi
     horizon = cfg.horizon
     values, actions = rollout_safety_values(policy_action[None], horizon, state, models,
                                             critics, fns, cfg.terminal_value)
-    aggregated = aggregate_members(values, cfg.pessimism)
+    aggregated = aggregate_members(values, cfg.pessimism, cfg.worst_rank)
     triggered = reaches_threshold(aggregated.max(), eps_safe)
     base_objective = aggregated.sum()
     n_planned = cfg.plan_steps if cfg.base_policy_tail else horizon
