@@ -91,6 +91,19 @@ def test_report_groups_methods_and_sums_violations(tiny_runs):
     assert "quad2d-stab" in text and "case[filter.enabled=false]" in text
 
 
+def test_report_keeps_a_worst_rank_run_apart_from_the_defaults(tiny_runs, tmp_path):
+    # a run with filter.worst_rank=2 is another filter, not a third seed of "case"
+    import shutil
+
+    other = tmp_path / "rank2"
+    shutil.copytree(tiny_runs["case-s0"], other)
+    cfg = json.loads((other / "config.json").read_text())
+    cfg["filter"]["worst_rank"] = 2
+    (other / "config.json").write_text(json.dumps(cfg))
+    rows = {r["method"]: r for r in report_rows([tiny_runs["case-s0"], other])}
+    assert set(rows) == {"case", "case[filter.worst_rank=2]"}
+
+
 def test_report_reads_every_seed_to_the_shortest_budget(tiny_runs, tmp_path):
     # a seed run longer than the others is read to the shortest one's budget: its later
     # episodes would otherwise add violations the other seeds never had the steps for

@@ -25,7 +25,7 @@ import numpy as np
 from case_rl.errors import CaseRLError, RunFilesError
 
 ABLATION_KEYS = ("filter.enabled", "filter.base_policy_tail", "filter.pessimism",
-                 "critic.safety_uses_termination")
+                 "filter.worst_rank", "critic.safety_uses_termination")
 FINAL_EPISODES = 5  # "final return" = mean return of a seed's last 5 episodes
 
 
