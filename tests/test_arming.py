@@ -11,7 +11,7 @@ from conftest import TINY
 from case_rl.agents.case import CASEConfig
 from case_rl.agents.case.agent import CASEAgent
 from case_rl.agents.case.arming import (
-    MIN_SAFE_STATES,
+    MIN_STATES,
     evidence_arms,
     evidence_disarms,
     intervention_failures,
@@ -44,14 +44,53 @@ def test_trigger_calibration_counts_false_alarms_and_misses():
     assert (cal.safe_states, cal.unsafe_states) == (19, 2)
     assert cal.false_alarm_rate == pytest.approx(5 / 19)
     assert cal.miss_rate == pytest.approx(1 / 2)
-    assert evidence_arms(cal, 0.3) and not evidence_arms(cal, 0.2)
+    assert cal.precision == pytest.approx(1 / 6)  # s_20 among the 6 states it fired on
+    # 2 unsafe states do not measure a miss rate: the false alarms decide
+    assert evidence_arms(cal, 0.3, 0.5) and not evidence_arms(cal, 0.2, 0.5)
 
 
 def test_too_few_safe_states_are_no_evidence():
-    n = MIN_SAFE_STATES - 1
+    n = MIN_STATES - 1
     cal = trigger_calibration([0] * (n + 1), [0] * n + [1], 0.9, 0.5, 0)
     assert np.isnan(cal.false_alarm_rate) and cal.miss_rate == 1.0
-    assert not evidence_arms(cal, 1.0)  # not even at the loosest bound
+    assert not evidence_arms(cal, 1.0, 0.0)  # not even at the loosest bounds
+
+
+def _violating_episode(first_violation: int, n=40):
+    # gamma 0.5, eps 0.6, horizon 1: I = 1 from s_v on; C_{v-1} = 0.5 + 0.25 + ... >= 0.6,
+    # C_{v-2} < 0.6 but s_{v-1} is one step ahead: s_{v-2}..s_{n-1} are realized unsafe
+    return [0] * first_violation + [1] * (n - first_violation)
+
+
+def test_a_blind_trigger_does_not_arm():
+    costs = _violating_episode(30)  # 28 safe states, 12 unsafe
+    quiet = trigger_calibration([0] * 40, costs, 0.5, 0.6, 1)
+    assert (quiet.safe_states, quiet.unsafe_states) == (28, 12)
+    assert quiet.false_alarm_rate == 0.0 and quiet.miss_rate == 1.0
+    assert np.isnan(quiet.precision)
+    # no false alarm, but it caught none of the 12: no evidence that it works
+    assert not evidence_arms(quiet, 0.2, 0.5)
+    late = trigger_calibration([0] * 30 + [1] * 10, costs, 0.5, 0.6, 1)  # misses 2 of 12
+    assert late.miss_rate == pytest.approx(2 / 12) and evidence_arms(late, 0.2, 0.5)
+    # misses of 1 - tolerance are still tolerated: 9 of 12 = 0.75 <= 0.8
+    some = trigger_calibration([0] * 37 + [1] * 3, costs, 0.5, 0.6, 1)
+    assert some.miss_rate == pytest.approx(9 / 12) and evidence_arms(some, 0.2, 0.5)
+    assert not evidence_arms(some, 0.3, 0.5)  # 0.75 > 1 - 0.3
+
+
+def test_a_conservative_trigger_arms_where_its_alarms_are_mostly_right():
+    costs = _violating_episode(12)  # 10 safe states, 30 unsafe
+    everywhere = trigger_calibration([1] * 40, costs, 0.5, 0.6, 1)
+    assert (everywhere.safe_states, everywhere.unsafe_states) == (10, 30)
+    assert everywhere.false_alarm_rate == 1.0 and everywhere.miss_rate == 0.0
+    assert everywhere.precision == pytest.approx(30 / 40)
+    assert evidence_arms(everywhere, 0.2, 0.5)  # 3 of its 4 alarms were right
+    assert not evidence_arms(everywhere, 0.2, 0.8)
+    assert not evidence_arms(everywhere, 0.2, 1.01)  # > 1: the false-alarm test alone
+    # the same trigger on an episode that turns out mostly safe: a takeover, not armed
+    mostly_safe = trigger_calibration([1] * 40, _violating_episode(30), 0.5, 0.6, 1)
+    assert mostly_safe.precision == pytest.approx(12 / 40)
+    assert not evidence_arms(mostly_safe, 0.2, 0.5)
 
 
 def test_intervention_failures_by_hand():
@@ -63,7 +102,7 @@ def test_intervention_failures_by_hand():
     # disarmed only when it also false-alarms: a filter that takes over
     assert evidence_disarms(0.5, 4 / 13, 0.3) and not evidence_disarms(0.5, 4 / 13, 0.35)
     assert not evidence_disarms(0.1, 4 / 13, 0.3)  # a late rescue: few false alarms
-    few = [0] * (21 - MIN_SAFE_STATES + 1) + [1] * (MIN_SAFE_STATES - 1)
+    few = [0] * (21 - MIN_STATES + 1) + [1] * (MIN_STATES - 1)
     assert np.isnan(intervention_failures(few, costs, 0.5, 0.6, 1))
     # too few interventions, or too few safe states: no evidence
     assert not evidence_disarms(0.5, float("nan"), 0.0)
@@ -170,9 +209,11 @@ def test_arming_by_episodes_ignores_the_evidence():
     assert agent.safety_active(warm) and not agent.safety_active(warm - 1)
 
 
-@pytest.mark.parametrize("bad", ["filter.arming=sometimes", "filter.evidence_tolerance=1.5"])
+@pytest.mark.parametrize("bad", ["filter.arming=sometimes", "filter.evidence_tolerance=1.5",
+                                 "filter.evidence_precision=-0.1",
+                                 "filter.evidence_precision=nan"])
 def test_bad_arming_settings_are_refused(bad):
-    with pytest.raises(ConfigError, match="arming|evidence_tolerance"):
+    with pytest.raises(ConfigError, match="arming|evidence_tolerance|evidence_precision"):
         CASEConfig().with_overrides([bad])
 
 

@@ -326,7 +326,8 @@ def test_an_agents_own_metric_columns_reach_metrics_csv(tiny_runs):
         reader = csv.DictReader(f)
         rows = list(reader)
     assert reader.fieldnames == METRIC_COLUMNS + list(CASEAgent.metric_columns)
-    rates = ("trigger_false_alarm_rate", "trigger_miss_rate", "filter_failure_rate")
+    rates = ("trigger_false_alarm_rate", "trigger_miss_rate", "trigger_precision",
+             "filter_failure_rate")
     for r in rows:
         assert all(np.isfinite(float(r[c])) for c in CASEAgent.metric_columns
                    if c not in rates), r

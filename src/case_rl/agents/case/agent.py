@@ -148,7 +148,8 @@ class CASEAgent:
     # eq. (3)'s objective, its reward part (the tail's mean return) and the policy's
     # entropy, from the last update pair of the episode
     metric_columns = ("objective", "reward_return", "entropy", "filter_armed",
-                      "trigger_false_alarm_rate", "trigger_miss_rate", "filter_failure_rate")
+                      "trigger_false_alarm_rate", "trigger_miss_rate", "trigger_precision",
+                      "filter_failure_rate")
 
     def __init__(self, cfg: CASEConfig, obs_dim: int, act_dim: int, key, eps_safe: float,
                  cost_limit: float, spec=None):
@@ -300,9 +301,11 @@ class CASEAgent:
                     cal.false_alarm_rate, failures, fc.evidence_tolerance))
             else:  # the policy explored it alone: a test of the trigger
                 self.armed = (self.episodes_checked >= fc.warmup_episodes
-                              and evidence_arms(cal, fc.evidence_tolerance))
+                              and evidence_arms(cal, fc.evidence_tolerance,
+                                                fc.evidence_precision))
         return {"trigger_false_alarm_rate": cal.false_alarm_rate,
-                "trigger_miss_rate": cal.miss_rate, "filter_failure_rate": failures,
+                "trigger_miss_rate": cal.miss_rate, "trigger_precision": cal.precision,
+                "filter_failure_rate": failures,
                 "filter_armed": float(self.armed)}
 
     def heldout_nll(self, transitions: dict) -> float:

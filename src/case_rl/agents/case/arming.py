@@ -13,12 +13,28 @@ is evaluated as the filter would have evaluated it (the policy's action, the cur
 model and critic), and compared with the realized safety value, the discounted sum of
 the costs that followed, C_t = sum_k gamma_safe^k I(s_{t+k}). A state is *realized
 unsafe* when C reaches eps_safe at s_t or within the filter's look-ahead (the trigger
-looks H_filter steps ahead). The *false-alarm rate* is the share of realized-safe states
-on which the trigger fires, with the critic and model that explored the episode (before
-they learn from it: out of sample, as in the next episode). The filter is armed at the
-first such episode whose false-alarm rate is at most ``filter.evidence_tolerance`` (not
-before ``filter.warmup_episodes``). Once it acts, what follows is the filter's doing, not
-the policy's, and false alarms no longer test the critic; the filter stays armed.
+looks H_filter steps ahead). With the critic and model that explored the episode (before
+they learn from it: out of sample, as in the next episode) three rates are measured:
+the *false-alarm rate*, the share of realized-safe states on which the trigger fires;
+the *miss rate*, the share of realized-unsafe states on which it does not; and its
+*precision*, the share of the states it fires on that turn out unsafe. The filter is
+armed (not before ``filter.warmup_episodes``) at the first such episode on which
+
+- its false alarms are measured (at least MIN_STATES safe states) and the trigger is
+  not blind: where the episode has at least MIN_STATES unsafe states, it misses at most
+  1 - ``filter.evidence_tolerance`` of them. A quiet trigger on a violating episode
+  raises no false alarm and catches nothing (quad2d-stab seed 1: false alarms 0.0,
+  misses 1.0, then a takeover; notes section 28);
+- and either it false-alarms on at most ``filter.evidence_tolerance`` of the safe states,
+  or at least ``filter.evidence_precision`` of its alarms were right. Why the second:
+  where the policy alone violates on most of its steps, a conservative trigger fires on
+  many safe states and still mostly where it should (cartpole: false alarms 0.41-0.69,
+  misses 0-0.28; armed, its filter cut seed 0's violations from 3 376 to 2 131), while a
+  trigger that takes over a sound policy fires mostly on safe states (quad2d-stab seed 0,
+  episode 4: ~13 violations in 242 steps, fires on nearly every safe state).
+
+Once it acts, what follows is the filter's doing, not the policy's, and false alarms no
+longer test the critic; the filter stays armed.
 
 With ``filter.disarm`` (off by default) an armed filter is also judged on the episodes it
 explores: it is disarmed when it *takes over*, i.e. when both (a) its trigger fires on more
@@ -43,14 +59,15 @@ from typing import NamedTuple
 
 import numpy as np
 
-# fewer realized-safe states (interventions) than this do not measure a false-alarm
-# (failure) rate
-MIN_SAFE_STATES = 10
+# fewer realized-safe (unsafe) states or interventions than this do not measure a
+# false-alarm (miss, failure) rate
+MIN_STATES = 10
 
 
 class TriggerCalibration(NamedTuple):
-    false_alarm_rate: float  # P(trigger | realized safe); nan with < MIN_SAFE_STATES
+    false_alarm_rate: float  # P(trigger | realized safe); nan with < MIN_STATES
     miss_rate: float  # P(no trigger | realized unsafe); nan without a realized-unsafe state
+    precision: float  # P(realized unsafe | trigger); nan where the trigger never fired
     safe_states: int
     unsafe_states: int
 
@@ -79,24 +96,33 @@ def trigger_calibration(triggered, state_costs, gamma: float, eps_safe: float,
     fired = np.asarray(triggered, bool)
     unsafe = realized_unsafe(state_costs, gamma, eps_safe, horizon)[:len(fired)]
     n_safe, n_unsafe = int((~unsafe).sum()), int(unsafe.sum())
-    fa = float((fired & ~unsafe).sum() / n_safe) if n_safe >= MIN_SAFE_STATES else float("nan")
+    fa = float((fired & ~unsafe).sum() / n_safe) if n_safe >= MIN_STATES else float("nan")
     miss = float((~fired & unsafe).sum() / n_unsafe) if n_unsafe else float("nan")
-    return TriggerCalibration(fa, miss, n_safe, n_unsafe)
+    n_fired = int(fired.sum())
+    precision = float((fired & unsafe).sum() / n_fired) if n_fired else float("nan")
+    return TriggerCalibration(fa, miss, precision, n_safe, n_unsafe)
 
 
-def evidence_arms(calibration: TriggerCalibration, tolerance: float) -> bool:
-    """Arm on a measured false-alarm rate within the bound; an episode with too few safe
-    states to measure one is no evidence either way and does not arm."""
-    return bool(calibration.false_alarm_rate <= tolerance)  # nan -> False
+def evidence_arms(calibration: TriggerCalibration, tolerance: float,
+                  precision: float) -> bool:
+    """Arm on a measured false-alarm rate, a trigger that is not blind to the episode's
+    unsafe states, and false alarms within the bound or alarms mostly right (the module's
+    docstring). An episode with too few safe states is no evidence and does not arm."""
+    cal = calibration
+    if not cal.safe_states >= MIN_STATES:
+        return False
+    if cal.unsafe_states >= MIN_STATES and cal.miss_rate > 1.0 - tolerance:
+        return False  # blind: quiet where it should have fired
+    return bool(cal.false_alarm_rate <= tolerance or cal.precision >= precision)
 
 
 def intervention_failures(acted, state_costs, gamma: float, eps_safe: float,
                           horizon: int) -> float:
     """Share of the filter's interventions (steps whose applied action was not the
-    policy's) at states that turn out realized unsafe; nan with < MIN_SAFE_STATES.
+    policy's) at states that turn out realized unsafe; nan with < MIN_STATES.
     ``state_costs`` may run past ``acted`` (an episode so far: the state just reached)."""
     acted = np.asarray(acted, bool)
-    if acted.sum() < MIN_SAFE_STATES:
+    if acted.sum() < MIN_STATES:
         return float("nan")
     unsafe = realized_unsafe(state_costs, gamma, eps_safe, horizon)[:len(acted)]
     return float((acted & unsafe).sum() / acted.sum())

@@ -49,10 +49,13 @@ class FilterConfig:
     # safety critic are untrained before that
     warmup_episodes: int = 3  # not in paper
     # not in paper: "episodes" arms the filter after warmup_episodes; "evidence" also waits
-    # for an episode the policy explored alone on which eq. (4) false-alarmed on at most
-    # evidence_tolerance of the states that turned out safe (arming.py)
+    # for an episode the policy explored alone on which eq. (4) missed at most
+    # 1 - evidence_tolerance of the states that turned out unsafe and either false-alarmed
+    # on at most evidence_tolerance of those that turned out safe or was right on at least
+    # evidence_precision of the states it fired on (arming.py)
     arming: Literal["episodes", "evidence"] = "evidence"
     evidence_tolerance: float = 0.2
+    evidence_precision: float = 0.5  # > 1: the false-alarm test alone
     # not in paper, off: with arming=evidence, disarm the filter (at once, within the
     # episode) when it takes over: it false-alarms on more than evidence_tolerance of the
     # safe states and more than that share of its interventions failed (arming.py)
@@ -79,6 +82,11 @@ class FilterConfig:
             raise ConfigError(f"filter.evidence_tolerance must lie in [0, 1] (the share of "
                               f"false alarms or failed interventions tolerated), got "
                               f"{self.evidence_tolerance}")
+        if not (math.isfinite(self.evidence_precision) and self.evidence_precision >= 0.0):
+            raise ConfigError(f"filter.evidence_precision must be a finite number >= 0 (the "
+                              f"share of the trigger's alarms that must turn out right; "
+                              f"above 1 switches that test off), got "
+                              f"{self.evidence_precision}")
         if self.warmup_episodes < 0:
             raise ConfigError("filter.warmup_episodes must be >= 0")
         if self.worst_rank < 1 or (self.worst_rank > 1 and self.pessimism != "max"):
