@@ -28,10 +28,11 @@ armed (not before ``filter.warmup_episodes``) at the first such episode on which
 - and either it false-alarms on at most ``filter.evidence_tolerance`` of the safe states,
   or at least ``filter.evidence_precision`` of its alarms were right. Why the second:
   where the policy alone violates on most of its steps, a conservative trigger fires on
-  many safe states and still mostly where it should (cartpole: false alarms 0.41-0.69,
-  misses 0-0.28; armed, its filter cut seed 0's violations from 3 376 to 2 131), while a
-  trigger that takes over a sound policy fires mostly on safe states (quad2d-stab seed 0,
-  episode 4: ~13 violations in 242 steps, fires on nearly every safe state).
+  many safe states and still mostly where it should (cartpole seed 0, episodes 2-3:
+  false alarms 0.47-0.67, misses 0.17-0.18, precision 0.56-0.87; armed, its filter cut
+  the violations from 3 376 to 2 131), while a trigger that would take over a sound
+  policy fires mostly on safe states (quad2d-stab seed 0, episode 4: 9 violations in 195
+  steps, false alarms 1.0, precision 0.19; notes section 32).
 
 Once it acts, what follows is the filter's doing, not the policy's, and false alarms no
 longer test the critic; the filter stays armed.
@@ -109,7 +110,7 @@ def evidence_arms(calibration: TriggerCalibration, tolerance: float,
     unsafe states, and false alarms within the bound or alarms mostly right (the module's
     docstring). An episode with too few safe states is no evidence and does not arm."""
     cal = calibration
-    if not cal.safe_states >= MIN_STATES:
+    if cal.safe_states < MIN_STATES:
         return False
     if cal.unsafe_states >= MIN_STATES and cal.miss_rate > 1.0 - tolerance:
         return False  # blind: quiet where it should have fired
