@@ -43,6 +43,7 @@ class ReplayBuffer:
         # windows (model_windows) must not run across an episode boundary
         self.episode = np.full(capacity, -1, np.int64)
         self.episodes = 0
+        self._ctg = None  # realized_cost_to_go's cache
 
     def add_episode(self, episode: dict[str, np.ndarray]) -> None:
         """Append an episode's transitions; without ``policy_act`` the applied actions are
@@ -120,9 +121,12 @@ class ReplayBuffer:
         return (self.data["obs"][start], self.data["act"][idx], self.data["next_obs"][idx],
                 mask.astype(np.float32))
 
-    def start_states(self, updates: int, n: int, safe_only: bool, with_costs: bool = False):
+    def start_states(self, updates: int, n: int, safe_only: bool, with_costs: bool = False,
+                     realized_gamma: float | None = None):
         """[updates, n, obs] real states; with ``safe_only`` only states with I(s) = 0;
-        with ``with_costs`` also their I(s) ([updates, n])."""
+        with ``with_costs`` also their I(s) ([updates, n]); with ``realized_gamma`` also
+        what followed them (:meth:`realized_cost_to_go`: G_t [updates, n], its tail
+        discount [updates, n] and s_T [updates, n, obs]). No extra random draws."""
         if safe_only:
             pool = np.flatnonzero(self.view("obs_cost") == 0.0)
             if pool.size == 0:
@@ -131,9 +135,39 @@ class ReplayBuffer:
         else:
             pool = np.arange(self.size)
         idx = pool[self.rng.integers(0, pool.size, size=(updates, n))]
+        out = (self.data["obs"][idx],)
         if with_costs:
-            return self.data["obs"][idx], self.data["obs_cost"][idx]
-        return self.data["obs"][idx]
+            out += (self.data["obs_cost"][idx],)
+        if realized_gamma is not None:
+            ctg, disc, end = self.realized_cost_to_go(realized_gamma)
+            out += ((ctg[idx].astype(np.float32), disc[idx].astype(np.float32),
+                     self.data["next_obs"][end[idx]]),)
+        return out if len(out) > 1 else out[0]
+
+    def realized_cost_to_go(self, gamma: float):
+        """Per row t of D, what its own episode realized from s_t on: the discounted
+        state costs G_t = sum_{k<T-t} gamma^k I(s_{t+k}) up to the episode's last row T-1,
+        the discount gamma^(T-t) of what lies beyond it, and the row whose ``next_obs`` is
+        s_T (where a safety critic bootstraps the rest: a time limit cut it, or the
+        safety critic ignores the termination). Rows in D order; cached until D grows."""
+        if self._ctg is not None and self._ctg[0] == (self.added, gamma):
+            return self._ctg[1]
+        from scipy.signal import lfilter  # a dependency of jax
+
+        n = self.size
+        order = np.arange(n) if n < self.capacity else (self.ptr + np.arange(n)) % n
+        ids, costs = self.episode[order], self.data["obs_cost"][order].astype(np.float64)
+        ctg, disc, end = np.zeros(n), np.zeros(n), np.zeros(n, np.int64)
+        bounds = np.flatnonzero(np.diff(ids)) + 1
+        for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, n]):
+            ctg[lo:hi] = lfilter([1.0], [1.0, -gamma], costs[lo:hi][::-1])[::-1]
+            disc[lo:hi] = gamma ** np.arange(hi - lo, 0, -1)
+            end[lo:hi] = order[hi - 1]
+        out = tuple(np.empty_like(a) for a in (ctg, disc, end))
+        for o, a in zip(out, (ctg, disc, end)):
+            o[order] = a
+        self._ctg = ((self.added, gamma), out)
+        return out
 
     def state_dict(self) -> dict:
         out = {k: self.view(k).copy() for k in FIELDS}
@@ -143,7 +177,7 @@ class ReplayBuffer:
         return out
 
     def load_state_dict(self, state: dict) -> None:
-        n = int(state["size"])
+        n, self._ctg = int(state["size"]), None
         for k in FIELDS:
             # a checkpoint from before policy_act existed: CASE applied or filtered the
             # policy's action and never read the proposal, so the applied one stands in

@@ -350,16 +350,22 @@ class CASEAgent:
         cfg, k = self.cfg, self.cfg.critic.steps_per_pair
         # one host->device copy for all updates of the chunk; [n_up * k] rows then
         # [n_up, k]: at k = 1 the same draws as one critic step per pair
+        anchored = cfg.critic.safety_anchor > 0
+        drawn = buffer.start_states(n_up * k, cfg.critic.batch_size, safe_only=False,
+                                    with_costs=True,
+                                    realized_gamma=cfg.critic.safety_gamma if anchored else None)
         starts, start_costs = (jnp.asarray(a).reshape((n_up, k) + a.shape[1:])
-                               for a in buffer.start_states(n_up * k, cfg.critic.batch_size,
-                                                            safe_only=False, with_costs=True))
+                               for a in drawn[:2])
+        realized = tuple(jnp.asarray(a).reshape((n_up, k) + a.shape[1:])
+                         for a in drawn[2]) if anchored else None
         if safe_starts is None:
             safe_starts = buffer.start_states(n_up, cfg.actor.batch_size, safe_only=True)
         self.key, keys = self._key_chain(self.key, (k + 1) * n_up)
         params, critic_opt, policy_opt, info = self._update_pairs(
             self.params, self.opt_states.critics, self.opt_states.policy, starts,
             start_costs, jnp.asarray(safe_starts),
-            keys.reshape((n_up, k + 1) + keys.shape[1:]), cfg, self.cost_limit, self.cost_fn)
+            keys.reshape((n_up, k + 1) + keys.shape[1:]), cfg, self.cost_limit, self.cost_fn,
+            realized)
         info = jax.device_get(info)
         check_finite(info, float(params.lagrange), n_up, cfg,
                      lambda: data_scale_hint(buffer))

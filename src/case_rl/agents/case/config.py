@@ -130,8 +130,16 @@ class CriticConfig:
     # critics' stale bootstrap offsets; 2 helped quad2d-stab and hurt Hopper, so 1
     # (docs/notes/defaults-across-tasks.md section 29)
     steps_per_pair: int = 1
+    # not in paper: weight of a second regression of each safety-critic member, at the
+    # real start states, on what followed them in their own episode (the realized
+    # discounted costs, the rest bootstrapped): anchors the members' bootstrap offsets
+    # (docs/notes/defaults-across-tasks.md section 34); 0 is the paper
+    safety_anchor: float = 0.0
 
     def validate(self) -> None:
+        if not (math.isfinite(self.safety_anchor) and self.safety_anchor >= 0.0):
+            raise ConfigError(f"critic.safety_anchor must be a finite number >= 0 (0: off), "
+                              f"got {self.safety_anchor}")
         if not 0.0 <= self.random_action_starts <= 1.0:
             raise ConfigError("critic.random_action_starts must lie in [0, 1]")
         _positive(self, "horizon", "steps_per_pair", "hidden_layers", "hidden_units",

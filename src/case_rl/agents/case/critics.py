@@ -62,3 +62,24 @@ def critic_loss(critics, states, returns, cost_returns, stats, cfg: CriticConfig
     value_loss = 0.5 * jnp.mean(jnp.square(v - returns), axis=(1, 2)).sum()
     safety_loss = 0.5 * jnp.mean(jnp.square(vs - cost_returns), axis=(1, 2)).sum()
     return value_loss + safety_loss, (value_loss, safety_loss)
+
+
+def realized_safety_targets(safety_target, realized, stats, cfg: CriticConfig,
+                            members: int):
+    """Member i's target at real states from what followed them in their episode:
+    G_t + gamma_safe^(T-t) V_i^target(s_T) (``realized`` = (G_t, that discount, s_T),
+    :meth:`ReplayBuffer.realized_cost_to_go`). [B, batch]."""
+    ctg, disc, s_end = realized
+    v_end = ensemble_values(safety_target, jnp.broadcast_to(s_end, (members,) + s_end.shape),
+                            stats, cfg)
+    return jax.lax.stop_gradient(ctg[None] + disc[None] * v_end)
+
+
+def safety_anchor_loss(safety, starts, targets, stats, cfg: CriticConfig):
+    """0.5 ||V_i^safe(s) - target_i(s)||^2 at the real start states, summed over members and
+    averaged over the batch (critic.safety_anchor weighs it beside the imagined targets)."""
+    members = targets.shape[0]
+    vs = ensemble_values(safety, jnp.broadcast_to(starts, (members,) + starts.shape), stats,
+                         cfg)
+    return 0.5 * jnp.mean(jnp.square(vs - targets), axis=1).sum()
+

@@ -14,7 +14,13 @@ import optax
 
 from case_rl.agents.case.actor import actor_loss, lagrange_update
 from case_rl.agents.case.config import CASEConfig
-from case_rl.agents.case.critics import critic_loss, critic_targets, ensemble_values
+from case_rl.agents.case.critics import (
+    critic_loss,
+    critic_targets,
+    ensemble_values,
+    realized_safety_targets,
+    safety_anchor_loss,
+)
 from case_rl.agents.case.imagination import imagine_ensemble, random_action_branches
 from case_rl.core.checks import SATURATED, all_finite
 from case_rl.core.policy import policy_pre_tanh_mean
@@ -45,9 +51,15 @@ def _clipped_adam(lr: float, clip: float):
 
 
 def critic_step(params: CASEParams, opt_state, starts, start_costs, key, cfg: CASEConfig,
-                cost_fn=None):
+                cost_fn=None, realized=None):
     """One critic update: imagine from real states, TD(lambda) targets, regress, Polyak.
-    ``cost_fn``: the task's I(s) when ``model.cost_source=known``, else None (cost head)."""
+    ``cost_fn``: the task's I(s) when ``model.cost_source=known``, else None (cost head).
+    ``realized``: what followed the real starts (critics.realized_safety_targets), read
+    when ``critic.safety_anchor`` > 0 (before the random-action branches move them)."""
+    anchor = None
+    if cfg.critic.safety_anchor > 0:
+        anchor = (starts, realized_safety_targets(params.safety_target, realized, params.stats,
+                                                  cfg.critic, cfg.model.ensemble_size))
     if cfg.critic.random_action_starts > 0:
         key, sub = jax.random.split(key)
         starts, start_costs = random_action_branches(
@@ -59,8 +71,17 @@ def critic_step(params: CASEParams, opt_state, starts, start_costs, key, cfg: CA
                                            params.stats, cfg.critic)
     critics = (params.value, params.safety)
     states = jax.lax.stop_gradient(traj.states)
-    (loss, (v_loss, s_loss)), grads = eqx.filter_value_and_grad(critic_loss, has_aux=True)(
-        critics, states, returns, cost_returns, params.stats, cfg.critic)
+
+    def loss_fn(critics):
+        loss, (v_loss, s_loss) = critic_loss(critics, states, returns, cost_returns,
+                                             params.stats, cfg.critic)
+        if anchor is not None:
+            loss = loss + cfg.critic.safety_anchor * safety_anchor_loss(
+                critics[1], *anchor, params.stats, cfg.critic)
+        return loss, (v_loss, s_loss)
+
+    (loss, (v_loss, s_loss)), grads = eqx.filter_value_and_grad(loss_fn, has_aux=True)(
+        critics)
     opt = _clipped_adam(cfg.critic.learning_rate, cfg.critic.grad_clip)
     updates, opt_state = opt.update(grads, opt_state, eqx.filter(critics, eqx.is_array))
     value, safety = eqx.apply_updates(critics, updates)
@@ -99,35 +120,39 @@ def key_chain(key, n: int):
 
 
 def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs,
-                 safe_starts, keys, cfg: CASEConfig, cost_limit: float, cost_fn=None):
+                 safe_starts, keys, cfg: CASEConfig, cost_limit: float, cost_fn=None,
+                 realized=None):
     """All of an episode's ``critic_step``/``actor_step`` pairs in one ``lax.scan``: one
     dispatch instead of two per pair, no host round trip between them. A pair is
     K = ``critic.steps_per_pair`` critic steps, then one actor step. ``starts`` and
     ``start_costs`` ([U, K, ...]), ``safe_starts`` ([U, ...]) and ``keys`` ([U, K + 1, ...]:
-    the critic steps', then the actor's) carry the update index first. Returns the last
-    pair's metrics, as the per-step loop did."""
+    the critic steps', then the actor's) carry the update index first, as does
+    ``realized`` ([U, K, ...] each; None unless critic.safety_anchor > 0). Returns the
+    last pair's metrics, as the per-step loop did."""
     arrays, static = eqx.partition(params, eqx.is_array)
     k_critic = cfg.critic.steps_per_pair
 
-    def critic_steps(p, critic_opt, s, s_cost, k):
+    def critic_steps(p, critic_opt, s, s_cost, k, real):
         if k_critic == 1:  # no inner loop: the same program as before the option existed
-            return critic_step(p, critic_opt, s[0], s_cost[0], k[0], cfg, cost_fn)
+            return critic_step(p, critic_opt, s[0], s_cost[0], k[0], cfg, cost_fn,
+                               jax.tree_util.tree_map(lambda x: x[0], real))
         arrays, static = eqx.partition(p, eqx.is_array)
 
         def one(carry, xs):
-            p, opt, info = critic_step(eqx.combine(carry[0], static), carry[1], *xs, cfg,
-                                       cost_fn)
+            p, opt, info = critic_step(eqx.combine(carry[0], static), carry[1], *xs[:3], cfg,
+                                       cost_fn, xs[3])
             return (eqx.filter(p, eqx.is_array), opt), info
 
-        (arrays, critic_opt), infos = jax.lax.scan(one, (arrays, critic_opt), (s, s_cost, k))
+        (arrays, critic_opt), infos = jax.lax.scan(one, (arrays, critic_opt),
+                                                   (s, s_cost, k, real))
         return (eqx.combine(arrays, static), critic_opt,
                 jax.tree_util.tree_map(lambda x: x[-1], infos))  # the last step's losses
 
     def pair(carry, xs):
         arrays, critic_opt, policy_opt = carry
-        s, s_cost, safe_s, k = xs
+        s, s_cost, safe_s, k, real = xs
         p = eqx.combine(arrays, static)
-        p, critic_opt, c_info = critic_steps(p, critic_opt, s, s_cost, k[:k_critic])
+        p, critic_opt, c_info = critic_steps(p, critic_opt, s, s_cost, k[:k_critic], real)
         s = s[-1]  # the last critic step's batch, for the check below
         # finite parameters can still be absurd (1e30 weights): also check what the
         # updated networks output on this batch, so the part that broke is the one named
@@ -150,7 +175,8 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
             {**c_info, **a_info}, finite)
 
     (arrays, critic_opt, policy_opt), (infos, finite) = jax.lax.scan(
-        pair, (arrays, critic_opt, policy_opt), (starts, start_costs, safe_starts, keys))
+        pair, (arrays, critic_opt, policy_opt),
+        (starts, start_costs, safe_starts, keys, realized))
     last = jax.tree_util.tree_map(lambda x: x[-1], infos)
     # index of the first pair whose part went non-finite (the number of pairs if none):
     # once one part diverges the others follow, so the first one is the one to name
