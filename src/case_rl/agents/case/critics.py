@@ -82,4 +82,3 @@ def safety_anchor_loss(safety, starts, targets, stats, cfg: CriticConfig):
     vs = ensemble_values(safety, jnp.broadcast_to(starts, (members,) + starts.shape), stats,
                          cfg)
     return 0.5 * jnp.mean(jnp.square(vs - targets), axis=1).sum()
-
