@@ -21,6 +21,7 @@ from case_rl.agents.case.safety_filter import (
     search_step_sizes,
     step_size_search,
 )
+from case_rl.config import ConfigError
 
 K = jnp.array([1.0, 0.5])  # member dynamics gains (stacked "models")
 W = jnp.array([1.0, 1.0])  # member critic weights (stacked "critics")
@@ -208,7 +209,6 @@ def test_worst_rank_does_not_rank_a_non_finite_member_away(bad):
 
 def test_worst_rank_is_validated():
     from case_rl.agents.case.config import CASEConfig
-    from case_rl.config import ConfigError
     with pytest.raises(ConfigError, match="worst_rank"):
         CASEConfig().with_overrides(["filter.worst_rank=0"])
     with pytest.raises(ConfigError, match="worst_rank"):
@@ -216,3 +216,24 @@ def test_worst_rank_is_validated():
     with pytest.raises(ConfigError, match="ensemble_size"):
         CASEConfig().with_overrides(["filter.worst_rank=8"])
     assert CASEConfig().with_overrides(["filter.worst_rank=2"]).filter.worst_rank == 2
+
+
+def test_proximity_keeps_the_plan_where_the_slope_pays_for_it_by_hand():
+    # member 0 stays the worst, so eq. (5) + rho ||u - 0.5||^2 is 3 u_t + 2 u_{t+1} + 4.5
+    # + rho ((u_t - .5)^2 + (u_{t+1} - .5)^2): minimum u = (0.5 - 3 / (2 rho), 0.5 - 1 / rho)
+    cfg = FilterConfig(horizon=3, plan_steps=2, proximity=4.0)
+    plan, value = optimise_plan(jnp.full((2, 1), 0.5), H, S0, K, W, FNS, cfg)
+    np.testing.assert_allclose(plan[:, 0], [0.125, 0.25], atol=1e-5)
+    # the value returned is eq. (5) of that plan, without the proximity term
+    assert float(value) == pytest.approx(1 + 1.125 + 1.375 + 1.875, abs=1e-4)
+    out = safety_filter(jnp.array([0.5]), S0, K, W, FNS, cfg, eps_safe=2.0)
+    assert float(out.action[0]) == pytest.approx(0.125, abs=1e-5)
+    far = safety_filter(jnp.array([0.5]), S0, K, W, FNS, FilterConfig(horizon=3, plan_steps=2),
+                        eps_safe=2.0)
+    assert float(far.action[0]) == pytest.approx(-1.0)  # without it: the box's bound
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), 10.0])
+def test_proximity_refuses_negative_non_finite_or_overshooting_weights(bad):
+    with pytest.raises(ConfigError, match="filter.proximity"):
+        FilterConfig(proximity=bad).validate()

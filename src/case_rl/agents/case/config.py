@@ -70,6 +70,13 @@ class FilterConfig:
     # safety value, in the trigger and in eq. (5): 10 = 1 / (1 - safety_gamma) rates it a
     # violation on every later step, so the plan does not end the episode to avoid cost
     terminal_value: float | None = None
+    # not in paper, 0 = eq. (5) as printed: eq. (5) plus proximity * ||u - u0||^2, u0 the
+    # policy's own plan (its sampled a_t, then its actions along the members' rollouts),
+    # actions in the normalised box [-1, 1]. Why: an armed filter whose critic over-rates
+    # a sound policy descends to actions the policy never took, where the critic
+    # extrapolates (notes section 25); a minimal-intervention filter moves only as far as
+    # the safety values' slope pays for
+    proximity: float = 0.0
 
     def validate(self) -> None:
         _positive(self, "horizon", "plan_steps", "optimization_steps", "learning_rate",
@@ -87,6 +94,16 @@ class FilterConfig:
                               f"share of the trigger's alarms that must turn out right; "
                               f"above 1 switches that test off), got "
                               f"{self.evidence_precision}")
+        if not (math.isfinite(self.proximity) and self.proximity >= 0.0):
+            raise ConfigError(f"filter.proximity must be a finite number >= 0 (the weight of "
+                              f"||u - u0||^2 beside eq. (5); 0 = the paper), got "
+                              f"{self.proximity}")
+        if self.optimizer == "sgd" and self.proximity * self.learning_rate >= 1.0:
+            # a plain step of size lr on proximity * d^2 maps d to (1 - 2 lr proximity) d
+            raise ConfigError(f"filter.proximity * filter.learning_rate must be < 1 with "
+                              f"filter.optimizer=sgd (plain gradient steps overshoot the "
+                              f"proximity term beyond that), got {self.proximity} * "
+                              f"{self.learning_rate}")
         if self.warmup_episodes < 0:
             raise ConfigError("filter.warmup_episodes must be >= 0")
         if self.worst_rank < 1 or (self.worst_rank > 1 and self.pessimism != "max"):

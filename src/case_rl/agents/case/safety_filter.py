@@ -150,11 +150,23 @@ def optimise_plan(init_plan, horizon: int, state, models, critics, fns: FilterFn
     ``cfg.optimizer`` "sgd" (the paper: ``cfg.optimization_steps`` projected gradient
     steps of size ``cfg.learning_rate``) or "adam" return the lowest-objective iterate
     seen (the initial plan included), so the result never scores worse than the start;
-    "search" is :func:`step_size_search`. Returns (plan, its objective)."""
-    objective = jax.value_and_grad(
-        lambda p: safety_filter_objective(p, horizon, state, models, critics, fns,
-                                          cfg.pessimism, cfg.terminal_value,
-                                          cfg.worst_rank))
+    "search" is :func:`step_size_search`. With ``cfg.proximity`` > 0 (not in the paper)
+    the minimised objective is eq. (5) + proximity * ||u - init_plan||^2. Returns (plan,
+    its eq. (5))."""
+    def eq5(p):
+        return safety_filter_objective(p, horizon, state, models, critics, fns,
+                                       cfg.pessimism, cfg.terminal_value, cfg.worst_rank)
+
+    if cfg.proximity > 0:
+        plan, _ = _descend(jax.value_and_grad(
+            lambda p: eq5(p) + cfg.proximity * jnp.sum((p - init_plan) ** 2)),
+            init_plan, cfg, low, high)
+        return plan, eq5(plan)
+    return _descend(jax.value_and_grad(eq5), init_plan, cfg, low, high)
+
+
+def _descend(objective, init_plan, cfg: FilterConfig, low, high):
+    """``cfg.optimizer``'s descent on ``objective`` (a value_and_grad): (plan, value)."""
     if cfg.optimizer == "search":
         return step_size_search(objective, init_plan, cfg, low, high)
     opt = optax.adam(cfg.learning_rate) if cfg.optimizer == "adam" else optax.sgd(
