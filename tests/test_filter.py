@@ -237,3 +237,22 @@ def test_proximity_keeps_the_plan_where_the_slope_pays_for_it_by_hand():
 def test_proximity_refuses_negative_non_finite_or_overshooting_weights(bad):
     with pytest.raises(ConfigError, match="filter.proximity"):
         FilterConfig(proximity=bad).validate()
+
+
+def test_excess_only_stops_the_plan_where_the_trigger_would_no_longer_fire():
+    # from u = (0.5, 0.5) member 0's values are 1, 1.5, 2, 2.5; below eps_safe = 1.5 on
+    # every step needs u_t + u_{t+1} <= 0, where eq. (5) as printed runs on to (-1, -1)
+    cfg = FilterConfig(horizon=3, plan_steps=2, excess_only=True)
+    plan, value = optimise_plan(jnp.full((2, 1), 0.5), H, S0, K, W, FNS, cfg, eps_safe=1.5)
+    total = float(plan[0, 0] + plan[1, 0])
+    assert -0.1 <= total <= 1e-5  # stopped within one step (0.1 * gradient) of the boundary
+    assert float(plan.min()) > -0.2
+    values, _ = rollout_safety_values(plan, H, S0, K, W, FNS)
+    assert float(values.max()) <= 1.5 + 1e-5
+    # the value returned is eq. (5) as printed, at that plan
+    assert float(value) == pytest.approx(float(
+        safety_filter_objective(plan, H, S0, K, W, FNS, "max")), abs=1e-5)
+    with pytest.raises(ValueError, match="eps_safe"):
+        optimise_plan(jnp.full((2, 1), 0.5), H, S0, K, W, FNS, cfg)
+    out = safety_filter(jnp.array([0.5]), S0, K, W, FNS, cfg, eps_safe=1.5)
+    assert float(out.action[0]) == pytest.approx(float(plan[0, 0]), abs=1e-6)

@@ -77,6 +77,10 @@ class FilterConfig:
     # extrapolates (notes section 25); a minimal-intervention filter moves only as far as
     # the safety values' slope pays for
     proximity: float = 0.0
+    # not in paper, off: eq. (5) sums each aggregated value's excess over eps_safe,
+    # max(V - eps_safe, 0), so the plan stops where eq. (4) would no longer fire instead of
+    # descending below it, to where the critic extrapolates negative values (section 25)
+    excess_only: bool = False
 
     def validate(self) -> None:
         _positive(self, "horizon", "plan_steps", "optimization_steps", "learning_rate",

@@ -135,34 +135,46 @@ def reaches_threshold(worst, eps_safe: float):
 
 def safety_filter_objective(plan, horizon: int, state, models, critics, fns: FilterFns,
                             pessimism: str = "max", terminal_value: float | None = None,
-                            rank: int = 1):
+                            rank: int = 1, floor: float | None = None):
     """Eq. (5): sum over t' = t..t+H of the aggregated safety value (termination counted
-    by :func:`count_termination` when ``terminal_value`` is set; not in the paper)."""
+    by :func:`count_termination` when ``terminal_value`` is set; not in the paper). With
+    ``floor`` (``filter.excess_only``, not in the paper) each value counts only by its
+    excess over it, max(V - floor, 0)."""
     values, _ = rollout_safety_values(plan, horizon, state, models, critics, fns,
                                       terminal_value)
-    return aggregate_members(values, pessimism, rank).sum()
+    aggregated = aggregate_members(values, pessimism, rank)
+    if floor is not None:
+        # where() keeps a NaN value NaN (fail closed); maximum would too, stated for clarity
+        aggregated = jnp.where(aggregated > floor, aggregated - floor,
+                               jnp.where(jnp.isnan(aggregated), jnp.nan, 0.0))
+    return aggregated.sum()
 
 
 def optimise_plan(init_plan, horizon: int, state, models, critics, fns: FilterFns,
-                  cfg: FilterConfig, low=-1.0, high=1.0):
+                  cfg: FilterConfig, low=-1.0, high=1.0, eps_safe: float | None = None):
     """Minimise eq. (5) over the planned actions, kept in the box [low, high].
 
     ``cfg.optimizer`` "sgd" (the paper: ``cfg.optimization_steps`` projected gradient
     steps of size ``cfg.learning_rate``) or "adam" return the lowest-objective iterate
     seen (the initial plan included), so the result never scores worse than the start;
     "search" is :func:`step_size_search`. With ``cfg.proximity`` > 0 (not in the paper)
-    the minimised objective is eq. (5) + proximity * ||u - init_plan||^2. Returns (plan,
-    its eq. (5))."""
-    def eq5(p):
+    the minimised objective is eq. (5) + proximity * ||u - init_plan||^2; with
+    ``cfg.excess_only`` (not in the paper) eq. (5) counts each value's excess over
+    ``eps_safe`` only. Returns (plan, its eq. (5) as printed)."""
+    def eq5(p, floor=None):
         return safety_filter_objective(p, horizon, state, models, critics, fns,
-                                       cfg.pessimism, cfg.terminal_value, cfg.worst_rank)
+                                       cfg.pessimism, cfg.terminal_value, cfg.worst_rank,
+                                       floor)
 
-    if cfg.proximity > 0:
-        plan, _ = _descend(jax.value_and_grad(
-            lambda p: eq5(p) + cfg.proximity * jnp.sum((p - init_plan) ** 2)),
-            init_plan, cfg, low, high)
-        return plan, eq5(plan)
-    return _descend(jax.value_and_grad(eq5), init_plan, cfg, low, high)
+    if not (cfg.proximity > 0 or cfg.excess_only):
+        return _descend(jax.value_and_grad(eq5), init_plan, cfg, low, high)
+    if cfg.excess_only and eps_safe is None:
+        raise ValueError("filter.excess_only needs eps_safe, the trigger's threshold")
+    floor = eps_safe if cfg.excess_only else None
+    plan, _ = _descend(jax.value_and_grad(
+        lambda p: eq5(p, floor) + cfg.proximity * jnp.sum((p - init_plan) ** 2)),
+        init_plan, cfg, low, high)
+    return plan, eq5(plan)
 
 
 def _descend(objective, init_plan, cfg: FilterConfig, low, high):
@@ -244,7 +256,8 @@ def safety_filter(policy_action, state, models, critics, fns: FilterFns, cfg: Fi
     init_plan = actions.mean(axis=0)[:n_planned].at[0].set(policy_action)
 
     def plan_branch(_):
-        plan, value = optimise_plan(init_plan, horizon, state, models, critics, fns, cfg)
+        plan, value = optimise_plan(init_plan, horizon, state, models, critics, fns, cfg,
+                                    eps_safe=eps_safe)
         return plan[0], value
 
     def pass_branch(_):
