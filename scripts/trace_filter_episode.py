@@ -46,7 +46,8 @@ def main() -> None:
     cfg = read_config(copy / "config.json").with_overrides(
         ["train.total_steps=10000000", *args.set])
     trainer = Trainer(cfg, copy, show_progress=False, tensorboard=False)
-    assert checkpoint.maybe_resume(trainer), "no checkpoint"
+    changed = frozenset(kv.split("=", 1)[0] for kv in args.set)
+    assert checkpoint.maybe_resume(trainer, may_differ=changed), "no checkpoint"
     agent, p = trainer.agent, trainer.agent.params
     use_filter = not args.no_filter
     values_of = jax.jit(lambda s, a: rollout_safety_values(

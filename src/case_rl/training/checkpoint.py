@@ -130,7 +130,11 @@ def newest_valid(out_dir: Path, warn=None) -> tuple[Path, dict] | None:
     return None
 
 
-def maybe_resume(trainer) -> bool:
+def maybe_resume(trainer, may_differ: frozenset[str] = frozenset()) -> bool:
+    """Resume ``trainer`` from its newest valid checkpoint; False when there is none.
+    ``may_differ``: dotted config keys allowed to differ from the saved run's (a
+    diagnostic that changes a setting for what follows, scripts/trace_filter_episode.py);
+    any other difference is refused."""
     import sys
 
     found = newest_valid(trainer.out_dir, warn=lambda m: print(m, file=sys.stderr))
@@ -143,7 +147,7 @@ def maybe_resume(trainer) -> bool:
         raise CheckpointError(f"{ckpt}: written by algorithm {saved_algo!r}, not "
                               f"{trainer.cfg.ALGO!r}; resume with the run's own config")
     # total_steps may grow on resume (to extend a run); everything else must match
-    diff = list(trainer.cfg.differences(saved))
+    diff = [k for k in trainer.cfg.differences(saved) if k not in may_differ]
     if diff:
         raise CheckpointError(f"{ckpt}: saved with a different config (keys {diff}); resume "
                               "with the run's own config or use a new --out directory")
