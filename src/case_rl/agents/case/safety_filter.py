@@ -144,7 +144,7 @@ def safety_filter_objective(plan, horizon: int, state, models, critics, fns: Fil
                                       terminal_value)
     aggregated = aggregate_members(values, pessimism, rank)
     if floor is not None:
-        # where() keeps a NaN value NaN (fail closed); maximum would too, stated for clarity
+        # a NaN value stays NaN, so the decision still fails closed
         aggregated = jnp.where(aggregated > floor, aggregated - floor,
                                jnp.where(jnp.isnan(aggregated), jnp.nan, 0.0))
     return aggregated.sum()
