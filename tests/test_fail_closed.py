@@ -36,12 +36,17 @@ def test_trigger_counts_a_non_finite_value_as_reaching_eps_safe(bad):
     assert bool(in_recovery_set(jnp.full((2, 2), jnp.nan), 1e9, "mean"))
 
 
+# the planner's options change the objective the plan descends, never the certificate
+PLANNERS = [{}, {"excess_only": True}, {"proximity": 1.0}]
+
+
+@pytest.mark.parametrize("planner", PLANNERS)
 @pytest.mark.parametrize("bad", [jnp.nan, jnp.inf, -jnp.inf])
-def test_filter_returns_no_action_on_a_non_finite_safety_value(bad):
+def test_filter_returns_no_action_on_a_non_finite_safety_value(bad, planner):
     # the critic is finite for s < 1.4 and `bad` beyond: the policy's 0.5 reaches it
     fns = _fns(lambda w, s: jnp.where(s < 1.4, w * s, bad))
     out = safety_filter(jnp.array([0.5]), jnp.asarray(1.0), K, W, fns,
-                        FilterConfig(horizon=3, plan_steps=2), eps_safe=100.0)
+                        FilterConfig(horizon=3, plan_steps=2, **planner), eps_safe=100.0)
     assert not bool(out.certified)
     assert np.all(np.isnan(np.asarray(out.action)))  # nothing to send on by mistake
     calm = safety_filter(jnp.array([0.5]), jnp.asarray(1.0), K, W, _fns(lambda w, s: w * s),
