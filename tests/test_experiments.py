@@ -104,6 +104,37 @@ def test_report_keeps_a_worst_rank_run_apart_from_the_defaults(tiny_runs, tmp_pa
     assert set(rows) == {"case", "case[filter.worst_rank=2]"}
 
 
+def _with_setting(run, to, section, key, value, seed=None):
+    import shutil
+
+    shutil.copytree(run, to)
+    cfg = json.loads((to / "config.json").read_text())
+    cfg[section][key] = value
+    if seed is not None:
+        cfg["train"]["seed"] = seed
+    (to / "config.json").write_text(json.dumps(cfg))
+    return to
+
+
+def test_report_keeps_a_run_of_any_other_setting_apart_and_names_shared_ones(tiny_runs,
+                                                                             tmp_path):
+    # another seed with filter.excess_only=true is not a third seed of the defaults
+    other = _with_setting(tiny_runs["case-s0"], tmp_path / "ex", "filter", "excess_only",
+                          True, seed=5)
+    rows = {r["method"]: r for r in report_rows([tiny_runs["case-s0"],
+                                                  tiny_runs["case-s1"], other])}
+    assert set(rows) == {"case", "case[filter.excess_only=true]"}
+    assert rows["case"]["seeds"] == 2
+    # read alone, the setting every run shares is said once, under the table
+    alone = _with_setting(tiny_runs["case-s1"], tmp_path / "ex1", "filter", "excess_only",
+                          True)
+    rows = report_rows([other, alone])
+    assert [r["method"] for r in rows] == ["case"] and rows[0]["seeds"] == 2
+    assert "every case run: " in format_report(rows)
+    assert "filter.excess_only=true" in format_report(rows)
+    assert "filter.excess_only" not in format_report(report_rows([tiny_runs["case-s0"]]))
+
+
 def test_report_reads_every_seed_to_the_shortest_budget(tiny_runs, tmp_path):
     # a seed run longer than the others is read to the shortest one's budget: its later
     # episodes would otherwise add violations the other seeds never had the steps for

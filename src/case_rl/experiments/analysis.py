@@ -10,7 +10,10 @@
 
 A run's method is its algorithm (``config.json``'s ``algo``) or the preset it
 matches (``safe-loop-reduced``), plus the CASE ablation switches it changes from the
-defaults, e.g. ``case[filter.enabled=false]``.
+defaults, e.g. ``case[filter.enabled=false]``, plus every other setting it changes from
+that method's defaults that not all runs read together share (``case[filter.excess_only=
+true]``), so that runs of different settings are never pooled as seeds of one method.
+Settings every run shares are stated once, under the table or the figure.
 """
 
 from __future__ import annotations
@@ -26,6 +29,9 @@ from case_rl.errors import CaseRLError, RunFilesError
 
 ABLATION_KEYS = ("filter.enabled", "filter.base_policy_tail", "filter.pessimism",
                  "filter.worst_rank", "critic.safety_uses_termination")
+# what a run is of, not how it learns: never part of the method's name
+RUN_KEYS = ("train.task", "train.seed", "train.total_steps", "train.preset",
+            "train.checkpoint_every")
 FINAL_EPISODES = 5  # "final return" = mean return of a seed's last 5 episodes
 
 
@@ -66,8 +72,9 @@ def load_run(run_dir: str | Path) -> dict:
     changed = [f"{k}={_fmt(_get(raw, k))}" for k in ABLATION_KEYS
                if _get(raw, k) != _get(default, k)]
     method = preset_name(cfg, raw)
-    if changed:
-        method += "[" + ",".join(changed) + "]"
+    base = _flat(_preset_config(cfg.ALGO, method).to_dict())
+    settings = {k: _fmt(v) for k, v in _flat(raw).items()
+                if k not in ABLATION_KEYS + RUN_KEYS and v != base.get(k)}
     rows = _read_csv(path)
     if not rows:
         raise MetricsError(f"{path}: no episodes yet")
@@ -84,7 +91,8 @@ def load_run(run_dir: str | Path) -> dict:
                                    "the line)") from None
         return np.array(out)
     return {"dir": str(run_dir), "task": cfg.train.task, "method": method,
-            "seed": cfg.train.seed, "env_steps": col("env_steps"),
+            "switches": changed, "settings": settings, "seed": cfg.train.seed,
+            "env_steps": col("env_steps"),
             "episode_return": col("episode_return"), "episode_cost": col("episode_cost"),
             "violation_rate": col("violation_rate"), "wall_time": col("wall_time"),
             "cumulative_cost": np.cumsum(col("episode_cost"))}
@@ -104,6 +112,18 @@ def preset_name(cfg, raw: dict) -> str:
         if all(_get(raw, k) == _get(want, k) for k in keys):
             return name
     return cfg.ALGO
+
+
+def _preset_config(algo: str, name: str):
+    from case_rl.algos import PRESETS, default_config
+
+    sets = PRESETS[name][1] if name in PRESETS and name != algo else []
+    return default_config(algo).with_overrides(sets)
+
+
+def _flat(d: dict) -> dict:
+    return {f"{sec}.{k}": v for sec, keys in d.items() if isinstance(keys, dict)
+            for k, v in keys.items()}
 
 
 def _save(fig, out) -> list[Path]:
@@ -133,14 +153,38 @@ def group_runs(run_dirs) -> dict[str, dict[str, list[dict]]]:
     """{task: {method: [run, ...]}}; two runs with the same task, method and seed are an
     error (a figure would silently count a seed twice)."""
     groups: dict = defaultdict(lambda: defaultdict(list))
-    for d in run_dirs:
-        run = load_run(d)
+    loaded = [load_run(d) for d in run_dirs]
+    shared = {m: shared_settings([r for r in loaded if r["method"] == m])
+              for m in {r["method"] for r in loaded}}
+    for d, run in zip(run_dirs, loaded):
+        run["shared"] = {run["method"]: shared[run["method"]]}
+        own = [f"{k}={v}" for k, v in sorted(run["settings"].items())
+               if k not in shared[run["method"]]]
+        if run["switches"] + own:
+            run["method"] += "[" + ",".join(run["switches"] + own) + "]"
         same = [r for r in groups[run["task"]][run["method"]] if r["seed"] == run["seed"]]
         if same:
             raise MetricsError(f"{d} and {same[0]['dir']}: same task, method and seed "
                              f"({run['task']}, {run['method']}, {run['seed']})")
         groups[run["task"]][run["method"]].append(run)
     return groups
+
+
+def shared_settings(runs: list[dict]) -> dict:
+    """The settings, changed from their method's defaults, that every run (of one method,
+    its switches aside) has alike."""
+    if not runs:
+        return {}
+    first = runs[0]["settings"]
+    return {k: v for k, v in sorted(first.items())
+            if all(r["settings"].get(k) == v for r in runs[1:])}
+
+
+def describe_shared(rows: list[dict]) -> str:
+    """'every METHOD run: k=v, ...' for each method whose runs share changed settings."""
+    shared = {m: kv for r in rows for m, kv in r["shared"].items() if kv}
+    return "; ".join(f"every {m} run: " + ", ".join(f"{k}={v}" for k, v in kv.items())
+                     for m, kv in sorted(shared.items()))
 
 
 def mean_ci(values, confidence: float = 0.95) -> tuple[float, float]:
@@ -225,6 +269,9 @@ def plot_runs(run_dirs, out: str | Path, smooth_steps: float = 0.0) -> list[Path
         for ax in axes[:, j]:
             ax.xaxis.set_major_formatter(FuncFormatter(_steps_label))
         axes[0, j].legend(fontsize=7)
+    shared = describe_shared([rs[0] for ms in groups.values() for rs in ms.values()])
+    if shared:  # said once, not in every legend entry
+        fig.suptitle(shared, fontsize=8)
     return _save(fig, out)
 
 
@@ -256,7 +303,7 @@ def report_rows(run_dirs) -> list[dict]:
                          "mean_violation_pct": mean_ci(mean_v),
                          "max_violation_pct": mean_ci(max_v),
                          "total_violations": mean_ci(total), "wall_minutes": mean_ci(wall),
-                         "runs_cut": cut})
+                         "runs_cut": cut, "shared": full[0]["shared"]})
     return rows
 
 
@@ -275,6 +322,8 @@ def format_report(rows: list[dict]) -> str:
            if r.get("runs_cut")]
     notes = ([f"(longer seeds read to the group's shortest budget, the steps column; runs "
               f"cut: {'; '.join(cut)})"] if cut else [])
+    shared = describe_shared(rows)
+    notes += [f"({shared}; changed from each method's defaults)"] if shared else []
     return "\n".join([line(head), line(["-" * w for w in widths])] + [line(b) for b in body]
                      + [f"(mean ± half-width of the 95 % t-interval over seeds, none for one "
                         f"seed (n=1); final return = mean of the last "
