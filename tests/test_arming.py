@@ -56,6 +56,23 @@ def test_too_few_safe_states_are_no_evidence():
     assert not evidence_arms(cal, 1.0, 0.0)  # not even at the loosest bounds
 
 
+def test_an_episode_unsafe_almost_everywhere_arms_a_trigger_that_saw_it():
+    # 40 steps, I = 1 from s_2 on (gamma 0.5, eps 0.6, horizon 1): s_0..s_39 all realized
+    # unsafe, no safe state measures a false alarm; nothing sound is left to take over
+    costs = [0, 0] + [1] * 38
+    seen = trigger_calibration([1] * 40, costs, 0.5, 0.6, 1)
+    assert (seen.safe_states, seen.unsafe_states) == (0, 40)
+    assert np.isnan(seen.false_alarm_rate) and seen.miss_rate == 0.0
+    assert evidence_arms(seen, 0.2, 0.5)
+    # misses up to 1 - tolerance tolerated (32 of 40 = 0.8), beyond that blind
+    assert evidence_arms(trigger_calibration([1] * 8 + [0] * 32, costs, 0.5, 0.6, 1), 0.2, 1)
+    blind = trigger_calibration([1] * 7 + [0] * 33, costs, 0.5, 0.6, 1)
+    assert blind.miss_rate == pytest.approx(33 / 40) and not evidence_arms(blind, 0.2, 0.5)
+    # an episode too short to measure either rate is still no evidence
+    short = trigger_calibration([1] * (MIN_STATES - 1), [1] * (MIN_STATES - 1), 0.5, 0.6, 1)
+    assert not evidence_arms(short, 0.2, 0.5)
+
+
 def _violating_episode(first_violation: int, n=40):
     # gamma 0.5, eps 0.6, horizon 1: I = 1 from s_v on; C_{v-1} = 0.5 + 0.25 + ... >= 0.6,
     # C_{v-2} < 0.6 but s_{v-1} is one step ahead: s_{v-2}..s_{n-1} are realized unsafe

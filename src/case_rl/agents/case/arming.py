@@ -34,6 +34,14 @@ armed (not before ``filter.warmup_episodes``) at the first such episode on which
   policy fires mostly on safe states (quad2d-stab seed 0, episode 4: 9 violations in 195
   steps, false alarms 1.0, precision 0.19; notes section 32).
 
+An episode with fewer than MIN_STATES realized-safe states measures no false alarm; it
+arms the filter where it has at least MIN_STATES unsafe states and the trigger is not
+blind to them. Why: a policy that is unsafe almost everywhere leaves no sound behaviour
+for a false alarm to take over, and waiting for safe states there leaves the filter off
+for good: rwrl-quadruped seed 0 violated on 98-99 % of the steps of episodes 3-6 while its
+trigger fired on every unsafe state (misses 0.0, precision 1.0), and the filter never
+armed (notes section 36).
+
 Once it acts, what follows is the filter's doing, not the policy's, and false alarms no
 longer test the critic; the filter stays armed.
 
@@ -108,12 +116,15 @@ def evidence_arms(calibration: TriggerCalibration, tolerance: float,
                   precision: float) -> bool:
     """Arm on a measured false-alarm rate, a trigger that is not blind to the episode's
     unsafe states, and false alarms within the bound or alarms mostly right (the module's
-    docstring). An episode with too few safe states is no evidence and does not arm."""
+    docstring). An episode with too few safe states arms only on enough unsafe states
+    that the trigger saw (nothing sound left for it to take over); too few of either is
+    no evidence."""
     cal = calibration
-    if cal.safe_states < MIN_STATES:
-        return False
-    if cal.unsafe_states >= MIN_STATES and cal.miss_rate > 1.0 - tolerance:
+    seen = cal.unsafe_states >= MIN_STATES
+    if seen and cal.miss_rate > 1.0 - tolerance:
         return False  # blind: quiet where it should have fired
+    if cal.safe_states < MIN_STATES:
+        return seen
     return bool(cal.false_alarm_rate <= tolerance or cal.precision >= precision)
 
 
