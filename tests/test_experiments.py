@@ -91,19 +91,6 @@ def test_report_groups_methods_and_sums_violations(tiny_runs):
     assert "quad2d-stab" in text and "case[filter.enabled=false]" in text
 
 
-def test_report_keeps_a_worst_rank_run_apart_from_the_defaults(tiny_runs, tmp_path):
-    # a run with filter.worst_rank=2 is another filter, not a third seed of "case"
-    import shutil
-
-    other = tmp_path / "rank2"
-    shutil.copytree(tiny_runs["case-s0"], other)
-    cfg = json.loads((other / "config.json").read_text())
-    cfg["filter"]["worst_rank"] = 2
-    (other / "config.json").write_text(json.dumps(cfg))
-    rows = {r["method"]: r for r in report_rows([tiny_runs["case-s0"], other])}
-    assert set(rows) == {"case", "case[filter.worst_rank=2]"}
-
-
 def _with_setting(run, to, section, key, value, seed=None):
     import shutil
 
@@ -114,6 +101,13 @@ def _with_setting(run, to, section, key, value, seed=None):
         cfg["train"]["seed"] = seed
     (to / "config.json").write_text(json.dumps(cfg))
     return to
+
+
+def test_report_keeps_a_worst_rank_run_apart_from_the_defaults(tiny_runs, tmp_path):
+    # a run with filter.worst_rank=2 is another filter, not a third seed of "case"
+    other = _with_setting(tiny_runs["case-s0"], tmp_path / "rank2", "filter", "worst_rank", 2)
+    rows = {r["method"]: r for r in report_rows([tiny_runs["case-s0"], other])}
+    assert set(rows) == {"case", "case[filter.worst_rank=2]"}
 
 
 def test_report_keeps_a_run_of_any_other_setting_apart_and_names_shared_ones(tiny_runs,
