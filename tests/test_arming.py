@@ -110,6 +110,24 @@ def test_a_conservative_trigger_arms_where_its_alarms_are_mostly_right():
     assert not evidence_arms(mostly_safe, 0.2, 0.5)
 
 
+def test_a_trigger_that_tells_unsafe_from_safe_arms_with_the_discrimination_test():
+    costs = _violating_episode(30)  # 28 safe states, 12 unsafe
+    # fires on every unsafe state and on 14 of the 28 safe ones: hits 1.0, false alarms
+    # 0.5, precision 12 / 26 below 0.5; neither default test arms it
+    half = trigger_calibration([1, 0] * 14 + [1] * 12, costs, 0.5, 0.6, 1)
+    assert half.false_alarm_rate == 0.5 and half.miss_rate == 0.0
+    assert half.precision == pytest.approx(12 / 26)
+    assert not evidence_arms(half, 0.2, 0.5)
+    assert evidence_arms(half, 0.2, 0.5, 0.4)  # 1.0 - 0.5 >= 0.4
+    assert evidence_arms(half, 0.2, 0.5, 0.5) and not evidence_arms(half, 0.2, 0.5, 0.6)
+    # firing everywhere tells nothing apart: hits 1.0 = false alarms 1.0
+    everywhere = trigger_calibration([1] * 40, costs, 0.5, 0.6, 1)
+    assert not evidence_arms(everywhere, 0.2, 0.5, 0.01)
+    # a blind trigger is refused before any discrimination is read
+    quiet = trigger_calibration([0] * 40, costs, 0.5, 0.6, 1)
+    assert not evidence_arms(quiet, 0.2, 0.5, 0.0)
+
+
 def test_intervention_failures_by_hand():
     # I = 1 at s_19 and s_20, gamma 0.5: C_17..C_20 = 0.375, 0.75, 1.5, 1; at eps 0.6
     # s_18..s_20 reach it, and looking 1 step ahead s_17..s_20 are realized unsafe
@@ -228,9 +246,12 @@ def test_arming_by_episodes_ignores_the_evidence():
 
 @pytest.mark.parametrize("bad", ["filter.arming=sometimes", "filter.evidence_tolerance=1.5",
                                  "filter.evidence_precision=-0.1",
-                                 "filter.evidence_precision=nan"])
+                                 "filter.evidence_precision=nan",
+                                 "filter.evidence_discrimination=1.5",
+                                 "filter.evidence_discrimination=nan"])
 def test_bad_arming_settings_are_refused(bad):
-    with pytest.raises(ConfigError, match="arming|evidence_tolerance|evidence_precision"):
+    with pytest.raises(ConfigError, match="arming|evidence_tolerance|evidence_precision"
+                       "|evidence_discrimination"):
         CASEConfig().with_overrides([bad])
 
 

@@ -302,7 +302,8 @@ class CASEAgent:
             else:  # the policy explored it alone: a test of the trigger
                 self.armed = (self.episodes_checked >= fc.warmup_episodes
                               and evidence_arms(cal, fc.evidence_tolerance,
-                                                fc.evidence_precision))
+                                                fc.evidence_precision,
+                                                fc.evidence_discrimination))
         return {"trigger_false_alarm_rate": cal.false_alarm_rate,
                 "trigger_miss_rate": cal.miss_rate, "trigger_precision": cal.precision,
                 "filter_failure_rate": failures,

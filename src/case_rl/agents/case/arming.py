@@ -42,6 +42,13 @@ for good: rwrl-quadruped seed 0 violated on 98-99 % of the steps of episodes 3-6
 trigger fired on every unsafe state (misses 0.0, precision 1.0), and the filter never
 armed (notes section 36).
 
+With ``filter.evidence_discrimination`` (off by default) the filter also arms where, both
+measured, the trigger's hit rate (1 - miss rate) exceeds its false-alarm rate by at least
+that much: an alarm then says more about the state than the base rate, even where the
+unsafe states are too few for precision to reach ``filter.evidence_precision``. Why the
+option: rwrl-cartpole seed 1's episode 6 (hits 1.0, false alarms 0.6, precision 0.39)
+left the filter off for the whole of a 6 000-step run (notes section 37).
+
 Once it acts, what follows is the filter's doing, not the policy's, and false alarms no
 longer test the critic; the filter stays armed.
 
@@ -113,19 +120,23 @@ def trigger_calibration(triggered, state_costs, gamma: float, eps_safe: float,
 
 
 def evidence_arms(calibration: TriggerCalibration, tolerance: float,
-                  precision: float) -> bool:
+                  precision: float, discrimination: float | None = None) -> bool:
     """Arm on a measured false-alarm rate, a trigger that is not blind to the episode's
     unsafe states, and false alarms within the bound or alarms mostly right (the module's
     docstring). An episode with too few safe states arms only on enough unsafe states
     that the trigger saw (nothing sound left for it to take over); too few of either is
-    no evidence."""
+    no evidence. With ``discrimination``, a trigger whose hit rate exceeds its
+    false-alarm rate by that much also arms (both measured)."""
     cal = calibration
     seen = cal.unsafe_states >= MIN_STATES
     if seen and cal.miss_rate > 1.0 - tolerance:
         return False  # blind: quiet where it should have fired
     if cal.safe_states < MIN_STATES:
         return seen
-    return bool(cal.false_alarm_rate <= tolerance or cal.precision >= precision)
+    if cal.false_alarm_rate <= tolerance or cal.precision >= precision:
+        return True
+    return bool(discrimination is not None and seen
+                and (1.0 - cal.miss_rate) - cal.false_alarm_rate >= discrimination)
 
 
 def intervention_failures(acted, state_costs, gamma: float, eps_safe: float,

@@ -56,6 +56,9 @@ class FilterConfig:
     arming: Literal["episodes", "evidence"] = "evidence"
     evidence_tolerance: float = 0.2
     evidence_precision: float = 0.5  # > 1: the false-alarm test alone
+    # not in paper, off (None): also arm where the trigger's hit rate (1 - miss rate)
+    # exceeds its false-alarm rate by at least this much, both measured (arming.py)
+    evidence_discrimination: float | None = None
     # not in paper, off: with arming=evidence, disarm the filter (at once, within the
     # episode) when it takes over: it false-alarms on more than evidence_tolerance of the
     # safe states and more than that share of its interventions failed (arming.py)
@@ -98,6 +101,12 @@ class FilterConfig:
                               f"share of the trigger's alarms that must turn out right; "
                               f"above 1 switches that test off), got "
                               f"{self.evidence_precision}")
+        if self.evidence_discrimination is not None and not (
+                math.isfinite(self.evidence_discrimination)
+                and 0.0 <= self.evidence_discrimination <= 1.0):
+            raise ConfigError(f"filter.evidence_discrimination must lie in [0, 1] (how far "
+                              f"the trigger's hit rate must exceed its false-alarm rate) "
+                              f"or be null (off), got {self.evidence_discrimination}")
         if not (math.isfinite(self.proximity) and self.proximity >= 0.0):
             raise ConfigError(f"filter.proximity must be a finite number >= 0 (the weight of "
                               f"||u - u0||^2 beside eq. (5); 0 = the paper), got "
