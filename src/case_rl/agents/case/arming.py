@@ -42,12 +42,13 @@ for good: rwrl-quadruped seed 0 violated on 98-99 % of the steps of episodes 3-6
 trigger fired on every unsafe state (misses 0.0, precision 1.0), and the filter never
 armed (notes section 36).
 
-With ``filter.evidence_discrimination`` (off by default) the filter also arms where, both
-measured, the trigger's hit rate (1 - miss rate) exceeds its false-alarm rate by at least
-that much: an alarm then says more about the state than the base rate, even where the
-unsafe states are too few for precision to reach ``filter.evidence_precision``. Why the
-option: rwrl-cartpole seed 1's episode 6 (hits 1.0, false alarms 0.6, precision 0.39)
-left the filter off for the whole of a 6 000-step run (notes section 37).
+With ``filter.evidence_discrimination`` (0.2 by default; null switches it off) the filter
+also arms where, both measured, the trigger's hit rate (1 - miss rate) exceeds its
+false-alarm rate by at least that much: an alarm then says more about the state than the
+base rate, even where the unsafe states are too few for precision to reach
+``filter.evidence_precision``. Why: rwrl-cartpole seed 1's episode 6 (hits 1.0, false
+alarms 0.6, precision 0.39) left the filter off one episode longer; armed there, it cut
+episodes 7-8 from 460 violations to 219 (notes section 37).
 
 Once it acts, what follows is the filter's doing, not the policy's, and false alarms no
 longer test the critic; the filter stays armed.

@@ -56,9 +56,9 @@ class FilterConfig:
     arming: Literal["episodes", "evidence"] = "evidence"
     evidence_tolerance: float = 0.2
     evidence_precision: float = 0.5  # > 1: the false-alarm test alone
-    # not in paper, off (None): also arm where the trigger's hit rate (1 - miss rate)
-    # exceeds its false-alarm rate by at least this much, both measured (arming.py)
-    evidence_discrimination: float | None = None
+    # not in paper: also arm where the trigger's hit rate (1 - miss rate) exceeds its
+    # false-alarm rate by at least this much, both measured; None = off (arming.py)
+    evidence_discrimination: float | None = 0.2
     # not in paper, off: with arming=evidence, disarm the filter (at once, within the
     # episode) when it takes over: it false-alarms on more than evidence_tolerance of the
     # safe states and more than that share of its interventions failed (arming.py)
