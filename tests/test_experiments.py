@@ -129,6 +129,21 @@ def test_report_keeps_a_run_of_any_other_setting_apart_and_names_shared_ones(tin
     assert "filter.excess_only" not in format_report(report_rows([tiny_runs["case-s0"]]))
 
 
+def test_report_pools_filter_off_runs_whatever_their_arming_settings(tiny_runs, tmp_path):
+    # with the filter off, when it would have armed changes nothing the run does: twins
+    # written under another arming default are seeds of one method; with it on they are not
+    off = _with_setting(tiny_runs["case-s0"], tmp_path / "off0", "filter", "enabled", False)
+    other = _with_setting(off, tmp_path / "off1", "filter", "evidence_discrimination",
+                          None, seed=5)
+    rows = report_rows([off, other])
+    assert [r["method"] for r in rows] == ["case[filter.enabled=false]"]
+    assert rows[0]["seeds"] == 2
+    on = _with_setting(tiny_runs["case-s1"], tmp_path / "on1", "filter",
+                       "evidence_discrimination", None)
+    rows = {r["method"] for r in report_rows([tiny_runs["case-s0"], on])}
+    assert rows == {"case", "case[filter.evidence_discrimination=None]"}
+
+
 def test_report_reads_every_seed_to_the_shortest_budget(tiny_runs, tmp_path):
     # a seed run longer than the others is read to the shortest one's budget: its later
     # episodes would otherwise add violations the other seeds never had the steps for

@@ -13,7 +13,8 @@ matches (``safe-loop-reduced``), plus the CASE ablation switches it changes from
 defaults, e.g. ``case[filter.enabled=false]``, plus every other setting it changes from
 that method's defaults that not all runs read together share (``case[filter.excess_only=
 true]``), so that runs of different settings are never pooled as seeds of one method.
-Settings every run shares are stated once, under the table or the figure.
+Settings every run shares are stated once, under the table or the figure. A run with the
+filter off is not named by when its filter would have armed (``ARMING_KEYS``).
 """
 
 from __future__ import annotations
@@ -32,6 +33,10 @@ ABLATION_KEYS = ("filter.enabled", "filter.base_policy_tail", "filter.pessimism"
 # what a run is of, not how it learns: never part of the method's name
 RUN_KEYS = ("train.task", "train.seed", "train.total_steps", "train.preset",
             "train.checkpoint_every")
+# when the filter may act: nothing a run with the filter off does depends on them
+ARMING_KEYS = ("filter.warmup_episodes", "filter.arming", "filter.evidence_tolerance",
+               "filter.evidence_precision", "filter.evidence_discrimination",
+               "filter.disarm")
 FINAL_EPISODES = 5  # "final return" = mean return of a seed's last 5 episodes
 
 
@@ -73,8 +78,10 @@ def load_run(run_dir: str | Path) -> dict:
                if _get(raw, k) != _get(default, k)]
     method = preset_name(cfg, raw)
     base = _flat(_preset_config(cfg.ALGO, method).to_dict())
+    filter_off = _get(raw, "filter.enabled") is False
+    ignored = ABLATION_KEYS + RUN_KEYS + (ARMING_KEYS if filter_off else ())
     settings = {k: _fmt(v) for k, v in _flat(raw).items()
-                if k not in ABLATION_KEYS + RUN_KEYS and v != base.get(k)}
+                if k not in ignored and v != base.get(k)}
     rows = _read_csv(path)
     if not rows:
         raise MetricsError(f"{path}: no episodes yet")
@@ -92,6 +99,7 @@ def load_run(run_dir: str | Path) -> dict:
         return np.array(out)
     return {"dir": str(run_dir), "task": cfg.train.task, "method": method,
             "switches": changed, "settings": settings, "seed": cfg.train.seed,
+            "ignored": ARMING_KEYS if filter_off else (),
             "env_steps": col("env_steps"),
             "episode_return": col("episode_return"), "episode_cost": col("episode_cost"),
             "violation_rate": col("violation_rate"), "wall_time": col("wall_time"),
@@ -173,11 +181,12 @@ def group_runs(run_dirs) -> dict[str, dict[str, list[dict]]]:
 def shared_settings(runs: list[dict]) -> dict:
     """The settings, changed from their method's defaults, that every run (of one method,
     its switches aside) has alike."""
+    # a run that ignores a key (arming, filter off) neither has it nor breaks it
     if not runs:
         return {}
-    first = runs[0]["settings"]
-    return {k: v for k, v in sorted(first.items())
-            if all(r["settings"].get(k) == v for r in runs[1:])}
+    every = {(k, v) for r in runs for k, v in r["settings"].items()}
+    return {k: v for k, v in sorted(every)
+            if all(r["settings"].get(k) == v or k in r["ignored"] for r in runs)}
 
 
 def describe_shared(rows: list[dict]) -> str:
