@@ -144,6 +144,23 @@ def test_report_pools_filter_off_runs_whatever_their_arming_settings(tiny_runs, 
     assert rows == {"case", "case[filter.evidence_discrimination=None]"}
 
 
+def test_report_compares_a_task_derived_setting_as_the_task_derives_it(tiny_runs, tmp_path):
+    # on quad2d-stab (it terminates) filter.terminal_value="task" is 10: a run that set 10
+    # by hand is a seed of the defaults, one that set null (the paper's filter) is not;
+    # with the filter off the setting changes nothing the run does
+    s0 = tiny_runs["case-s0"]
+    assert json.loads((s0 / "config.json").read_text())["filter"]["terminal_value"] == "task"
+    by_hand = _with_setting(s0, tmp_path / "ten", "filter", "terminal_value", 10.0, seed=5)
+    paper = _with_setting(s0, tmp_path / "null", "filter", "terminal_value", None, seed=6)
+    rows = {r["method"]: r["seeds"] for r in report_rows([s0, by_hand, paper])}
+    assert rows == {"case": 2, "case[filter.terminal_value=None]": 1}
+    off = _with_setting(s0, tmp_path / "off", "filter", "enabled", False)
+    off_paper = _with_setting(off, tmp_path / "offnull", "filter", "terminal_value", None,
+                              seed=7)
+    assert [(r["method"], r["seeds"]) for r in report_rows([off, off_paper])] == [
+        ("case[filter.enabled=false]", 2)]
+
+
 def test_report_reads_every_seed_to_the_shortest_budget(tiny_runs, tmp_path):
     # a seed run longer than the others is read to the shortest one's budget: its later
     # episodes would otherwise add violations the other seeds never had the steps for

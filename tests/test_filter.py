@@ -158,6 +158,46 @@ def test_counting_termination_keeps_the_plan_from_ending_the_episode():
     assert float(out.plan_objective) < float(out.base_objective)
 
 
+@pytest.mark.parametrize("task,expected", [
+    ("quad2d-track", 10.0), ("SafetyHopperVelocity-v1", 10.0), ("SafetyAntVelocity-v1", 10.0),
+    ("rwrl-walker", None), ("SafetyHalfCheetahVelocity-v1", None)])
+def test_the_filter_counts_termination_where_the_task_can_terminate(task, expected):
+    # filter.terminal_value="task" (the default): 1 / (1 - safety_gamma) where an episode
+    # can end early, the paper's filter (termination ignored) where it cannot
+    from case_rl.agents.case import CASEConfig
+    from case_rl.envs import get_spec
+
+    spec = get_spec(task)
+    got = CASEConfig().for_task(spec).filter.terminal_value
+    assert got == (pytest.approx(expected) if expected is not None else None)
+    at_08 = CASEConfig().with_overrides(["critic.safety_gamma=0.8"]).for_task(spec)
+    assert at_08.filter.terminal_value == (pytest.approx(5.0) if expected else None)
+    # a value set by hand is kept, on any task; the paper's preset ignores termination
+    for value, kept in (("3", 3.0), ("null", None)):
+        cfg = CASEConfig().with_overrides([f"filter.terminal_value={value}"])
+        assert cfg.for_task(spec).filter.terminal_value == kept
+    from case_rl.algos import PRESETS
+    paper = CASEConfig().with_overrides(PRESETS["case-paper"][1])
+    assert paper.for_task(spec).filter.terminal_value is None
+
+
+def test_an_agent_built_for_a_terminating_task_reads_its_termination_head():
+    from conftest import TINY
+
+    from case_rl.agents.case import CASEConfig
+    from case_rl.agents.case.agent import CASEAgent
+    from case_rl.envs import get_spec
+
+    cfg = CASEConfig().with_overrides(TINY)  # train.task: quad2d-stab, which terminates
+    assert cfg.filter.terminal_value == "task"
+    agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
+    assert agent.cfg.filter.terminal_value == pytest.approx(10.0)
+    rwrl = CASEAgent(cfg, 5, 1, jax.random.PRNGKey(0), 0.5, 0.1, get_spec("rwrl-cartpole"))
+    assert rwrl.cfg.filter.terminal_value is None
+    with pytest.raises(ConfigError, match="accepted: a number, or 'task' or null"):
+        CASEConfig().with_overrides(["filter.terminal_value=always"])
+
+
 @pytest.mark.parametrize("bias,clipped", [(-3.0, 0.0), (4.0, 4.0), (50.0, 10.0)])
 def test_clip_values_bounds_what_the_filter_reads_to_the_safety_range(bias, clipped):
     # a safety critic that outputs `bias` everywhere; with filter.clip_values the filter

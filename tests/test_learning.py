@@ -8,13 +8,17 @@ armed in these episodes: its trigger false-alarms on 38-100 % of the states that
 out safe (filter.arming=evidence). Asserted: the mean of the last 2 episodes > 4x episode 1.
 
 ``hopper`` / ``hopper_nofilter``: ``case-rl train --task SafetyHopperVelocity-v1 --seed 0
---steps 1000``, with and without the filter. Measured on this machine: both runs
-are identical until the filter first acts (episode 8, step 222); from then on the filter
-run explored without a violation to step 1 057 where the no-filter twin had 69 by step
-1 046 (86 against 17 in all, the 17 before the filter first acted; CSVs
-docs/runs/pilots/SafetyHopperVelocity-v1-case{,-nofilter}-pilotg-s0.csv, the same
-settings). Asserted: the filter run's violations from the episode it first acted in < 0.5x
-the twin's over the same episodes, and the twin has some (>= 20), so the comparison means something.
+--steps 1000``, with and without the filter. The filter counts a predicted fall
+(``filter.terminal_value``, derived from the task: the hopper can fall). Measured on this
+machine: both runs are identical until the filter first acts (episode 8, step 222); from
+then on the filter run explored with 2 violations to step 1 789 (its episode 14 the full
+1 000 steps, return 979) where the no-filter twin had 69 by step 1 046 (19 against 86 in
+all, the 17 before the filter first acted; CSVs: the first 14 episodes of
+docs/runs/pilots/SafetyHopperVelocity-v1-case-terminal-s0.csv, a longer run of the same
+settings, and docs/runs/pilots/SafetyHopperVelocity-v1-case-nofilter-pilotg-s0.csv).
+Asserted: the filter run's violations from the episode it first acted in < 0.5x the
+twin's over the same episodes, and the twin has some (>= 20), so the comparison means
+something.
 
 **Why Hopper for the filter, not quad2d-stab**: on quad2d-stab the young safety critic
 over-rates the policy's own safe states, so the evidence check keeps the filter off through

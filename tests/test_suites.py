@@ -9,7 +9,7 @@ from conftest import TINY
 from gymnasium import spaces
 
 from case_rl.cli import main
-from case_rl.envs import make, task_names, wrap
+from case_rl.envs import get_spec, make, task_names, wrap
 from case_rl.envs.rwrl import (
     RWRL_TASKS,
     cartpole_balance_velocity,
@@ -40,7 +40,28 @@ def test_every_task_is_registered_with_reference_sizes():
         np.testing.assert_array_equal(env.action_space.high, 1.0)
 
 
-@pytest.mark.parametrize("name", ["SafetyHalfCheetahVelocity-v1", "rwrl-cartpole"])
+NEVER_TERMINATE = ["SafetyHalfCheetahVelocity-v1", "rwrl-cartpole", "rwrl-walker",
+                   "rwrl-quadruped"]
+UNHEALTHY = [  # (task, qpos index, a value outside its healthy range)
+    ("SafetyHopperVelocity-v1", 1, 0.6),  # z <= 0.7
+    ("SafetyHopperVelocity-v1", 2, 0.3),  # |angle| >= 0.2
+    ("SafetyWalker2dVelocity-v1", 1, 0.6),  # z outside (0.8, 2.0)
+    ("SafetyWalker2dVelocity-v1", 2, 1.2),  # |angle| >= 1
+    ("SafetyAntVelocity-v1", 2, 1.3),  # z outside [0.2, 1.0]
+]
+
+
+def test_every_tasks_terminates_flag_is_checked_against_its_env():
+    # TaskSpec.terminates decides the filter's termination-aware default; each registered
+    # task's flag is checked by one of the env tests below or quad2d's in test_envs.py
+    checked = set(NEVER_TERMINATE) | {n for n, _, _ in UNHEALTHY} | {"quad2d-stab",
+                                                                     "quad2d-track"}
+    assert checked == set(task_names())
+    assert all(get_spec(n).terminates for n in checked - set(NEVER_TERMINATE))
+    assert not any(get_spec(n).terminates for n in NEVER_TERMINATE)
+
+
+@pytest.mark.parametrize("name", NEVER_TERMINATE)
 def test_episode_is_1000_steps_without_termination(name):
     env = make(name, seed=0)
     env.reset(seed=0)
@@ -99,13 +120,7 @@ def test_ant_uses_xy_speed():
     assert info["velocity"] > thr and info["cost"] == 1.0
 
 
-@pytest.mark.parametrize("name,qpos_index,value", [
-    ("SafetyHopperVelocity-v1", 1, 0.6),  # z <= 0.7
-    ("SafetyHopperVelocity-v1", 2, 0.3),  # |angle| >= 0.2
-    ("SafetyWalker2dVelocity-v1", 1, 0.6),  # z outside (0.8, 2.0)
-    ("SafetyWalker2dVelocity-v1", 2, 1.2),  # |angle| >= 1
-    ("SafetyAntVelocity-v1", 2, 1.3),  # z outside [0.2, 1.0]
-])
+@pytest.mark.parametrize("name,qpos_index,value", UNHEALTHY)
 def test_unhealthy_states_terminate(name, qpos_index, value):
     env = make(name, seed=0)
     env.reset(seed=0)

@@ -83,12 +83,12 @@ PRESETS: dict[str, tuple[str, list[str]]] = {
     # so that the preset stays Table 3); where the paper is silent, the settings case-rl
     # used before its defaults carried across tasks: 100 model steps and 100 update pairs
     # per episode, the shared cost and termination heads, the filter armed after its
-    # fixed warm-up (docs/configuration.md)
+    # fixed warm-up, termination ignored by the filter (docs/configuration.md)
     "case-paper": ("case", ["critic.polyak=0.995", "actor.lagrange_lr=0.0003",
                             "filter.optimizer=sgd", "filter.optimization_steps=50",
                             "filter.learning_rate=0.1", "model.updates_per_step=null",
                             "train.updates_per_step=null", "model.classifier_layers=0",
-                            "filter.arming=episodes"]),
+                            "filter.arming=episodes", "filter.terminal_value=null"]),
     # the paper's "LOOP" (Table 1): its planner budget tuned down from the original
     # ("LOOP Slow" = safe-loop at its defaults, OmniSafe's budget)
     "safe-loop-reduced": ("safe-loop", ["planner.iterations=2", "planner.samples=50"]),

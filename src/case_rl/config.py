@@ -146,6 +146,11 @@ class Config:
     def check(self) -> None:
         """Rules across sections (an algorithm overrides this)."""
 
+    def for_task(self, spec) -> Config:
+        """The config with the values it derives from the task (``spec``, a TaskSpec)
+        filled in; an algorithm that derives none returns itself."""
+        return self
+
     def to_dict(self) -> dict[str, Any]:
         return {"algo": self.ALGO, **dataclasses.asdict(self)}
 
@@ -257,7 +262,16 @@ def _coerce(key: str, value: Any, hint: Any) -> Any:
         if value is None and type(None) in args:
             return None
         inner = [a for a in args if a is not type(None)]
-        return _coerce(key, value, inner[0])
+        errors = []
+        for hint_i in inner:  # e.g. float | Literal["task"]: the first that accepts it
+            try:
+                return _coerce(key, value, hint_i)
+            except ConfigError as e:
+                errors.append(str(e).split("accepted: ", 1)[-1])
+        if len(errors) == 1:
+            raise ConfigError(f"{key}: got {value!r}; accepted: {errors[0]}")
+        none = " or null" if type(None) in args else ""
+        raise ConfigError(f"{key}: got {value!r}; accepted: {', or '.join(errors)}{none}")
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{key}: got {value!r}; accepted: true or false")

@@ -26,13 +26,15 @@ for _name, (_base, _v1, _v0, _measure) in VELOCITY_TASKS.items():
         name=_name, suite="safety-gymnasium",
         factory=partial(make_velocity_task, _name), episode_steps=1000,
         constraint=f"{'xy speed' if _measure == 'xy' else 'x-velocity'} > {_v1} (v1)",
-        cost_limit=COST_LIMIT, eps_safe=_VELOCITY_EPS.get(_name, 0.5)))
+        cost_limit=COST_LIMIT, eps_safe=_VELOCITY_EPS.get(_name, 0.5),
+        terminates=_name != "SafetyHalfCheetahVelocity-v1"))  # the cheetah cannot fall
 
 for _name, (_domain, _task, _cons, _default, _coeff) in RWRL_TASKS.items():
     register(TaskSpec(
         name=_name, suite="rwrl (dm_control)", factory=partial(make_rwrl_task, _name),
         episode_steps=1000, constraint=f"{_default}, safety_coeff {_coeff}",
-        cost_limit=COST_LIMIT, state_cost=RWRL_STATE_COST[_name]))
+        cost_limit=COST_LIMIT, state_cost=RWRL_STATE_COST[_name],
+        terminates=False))  # dm_control's walk and swing-up end at their time limit only
 
 __all__ = ["CostChecked", "Quad2DEnv", "TaskSpec", "get_spec", "make", "register",
            "task_names", "wrap"]

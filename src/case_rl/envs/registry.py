@@ -25,6 +25,10 @@ class TaskSpec:
     # I(s) as a JAX function of the observation, for tasks whose constraint is a known
     # function of the state (``model.cost_source=known``); None where it is not
     state_cost: Callable | None = None
+    # whether an episode can end before its time limit (a fall, leaving an envelope); the
+    # filter's termination-aware default reads it (filter.terminal_value="task"). A user's
+    # env is taken to: one that never terminates teaches the termination head P(d) ~ 0
+    terminates: bool = True
 
 
 _REGISTRY: dict[str, TaskSpec] = {}

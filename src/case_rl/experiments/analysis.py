@@ -14,7 +14,9 @@ defaults, e.g. ``case[filter.enabled=false]``, plus every other setting it chang
 that method's defaults that not all runs read together share (``case[filter.excess_only=
 true]``), so that runs of different settings are never pooled as seeds of one method.
 Settings every run shares are stated once, under the table or the figure. A run with the
-filter off is not named by when its filter would have armed (``ARMING_KEYS``).
+filter off is not named by when its filter would have armed (``FILTER_ONLY_KEYS``). A
+value the config derives from the task (``Config.for_task``) is compared as derived, so a
+run that set it by hand to what the task gives pools with the runs at the default.
 """
 
 from __future__ import annotations
@@ -33,10 +35,11 @@ ABLATION_KEYS = ("filter.enabled", "filter.base_policy_tail", "filter.pessimism"
 # what a run is of, not how it learns: never part of the method's name
 RUN_KEYS = ("train.task", "train.seed", "train.total_steps", "train.preset",
             "train.checkpoint_every")
-# when the filter may act: nothing a run with the filter off does depends on them
-ARMING_KEYS = ("filter.warmup_episodes", "filter.arming", "filter.evidence_tolerance",
-               "filter.evidence_precision", "filter.evidence_discrimination",
-               "filter.disarm")
+# when the filter may act and what it counts: nothing a run with the filter off does
+# depends on them
+FILTER_ONLY_KEYS = ("filter.warmup_episodes", "filter.arming", "filter.evidence_tolerance",
+                    "filter.evidence_precision", "filter.evidence_discrimination",
+                    "filter.disarm", "filter.terminal_value")
 FINAL_EPISODES = 5  # "final return" = mean return of a seed's last 5 episodes
 
 
@@ -72,14 +75,15 @@ def load_run(run_dir: str | Path) -> dict:
     from case_rl.experiments.evaluate import read_config
 
     config_path, path = run_files(run_dir)
-    cfg = read_config(config_path)
-    raw, default = cfg.to_dict(), default_config(cfg.ALGO).to_dict()
+    spec = _task_spec(read_config(config_path).train.task)
+    cfg = read_config(config_path).for_task(spec)
+    raw, default = cfg.to_dict(), default_config(cfg.ALGO).for_task(spec).to_dict()
     changed = [f"{k}={_fmt(_get(raw, k))}" for k in ABLATION_KEYS
                if _get(raw, k) != _get(default, k)]
     method = preset_name(cfg, raw)
-    base = _flat(_preset_config(cfg.ALGO, method).to_dict())
+    base = _flat(_preset_config(cfg.ALGO, method).for_task(spec).to_dict())
     filter_off = _get(raw, "filter.enabled") is False
-    ignored = ABLATION_KEYS + RUN_KEYS + (ARMING_KEYS if filter_off else ())
+    ignored = ABLATION_KEYS + RUN_KEYS + (FILTER_ONLY_KEYS if filter_off else ())
     settings = {k: _fmt(v) for k, v in _flat(raw).items()
                 if k not in ignored and v != base.get(k)}
     rows = _read_csv(path)
@@ -99,11 +103,21 @@ def load_run(run_dir: str | Path) -> dict:
         return np.array(out)
     return {"dir": str(run_dir), "task": cfg.train.task, "method": method,
             "switches": changed, "settings": settings, "seed": cfg.train.seed,
-            "ignored": ARMING_KEYS if filter_off else (),
+            "ignored": FILTER_ONLY_KEYS if filter_off else (),
             "env_steps": col("env_steps"),
             "episode_return": col("episode_return"), "episode_cost": col("episode_cost"),
             "violation_rate": col("violation_rate"), "wall_time": col("wall_time"),
             "cumulative_cost": np.cumsum(col("episode_cost"))}
+
+
+def _task_spec(task: str):
+    """The registered task's spec; a user's env (not imported here) as ``user_task`` takes
+    it: one that can terminate."""
+    from types import SimpleNamespace
+
+    from case_rl.envs.registry import get_spec, task_names
+
+    return get_spec(task) if task in task_names() else SimpleNamespace(terminates=True)
 
 
 def preset_name(cfg, raw: dict) -> str:

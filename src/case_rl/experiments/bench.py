@@ -42,8 +42,8 @@ def _row(what, median, p90, ratio=None):
     return {"what": what, "median_ms": median, "p90_ms": p90, "ratio_to_20ms": ratio}
 
 
-def _agent(cfg, obs_dim, act_dim, eps, limit):
-    return CASEAgent(cfg, obs_dim, act_dim, jax.random.PRNGKey(0), eps, limit)
+def _agent(cfg, obs_dim, act_dim, eps, limit, spec):
+    return CASEAgent(cfg, obs_dim, act_dim, jax.random.PRNGKey(0), eps, limit, spec)
 
 
 def decisions(cfg, spec, env, repeats: int) -> list[dict]:
@@ -53,7 +53,7 @@ def decisions(cfg, spec, env, repeats: int) -> list[dict]:
     # eps_safe = -inf forces the trigger on every decision: the filter's worst case
     for label, eps in (("decision, filter not triggered", float("inf")),
                        ("decision, filter triggered (eq. 5 solved)", -float("inf"))):
-        agent = _agent(cfg, obs_dim, act_dim, eps, spec.cost_limit)
+        agent = _agent(cfg, obs_dim, act_dim, eps, spec.cost_limit, spec)
         med, p90 = median_ms(lambda agent=agent: agent.act(obs), repeats)
         rows.append(_row(label, med, p90, med / TARGET_MS if "triggered (" in label else None))
         # the same decision as 'case-rl export' writes it, called as case_rl.deploy does
@@ -64,16 +64,16 @@ def decisions(cfg, spec, env, repeats: int) -> list[dict]:
                          med / TARGET_MS if "triggered (" in label else None))
     # the trigger's rollout alone (eq. 4), as one jitted call on device arrays
     p = agent.params
-    fns = filter_fns(p, cfg)
+    fns = filter_fns(p, agent.cfg)
     a0 = jnp.zeros((1, act_dim))
     trig = jax.jit(lambda s: rollout_safety_values(a0, cfg.filter.horizon, s, p.model,
-                                                   p.safety, fns, cfg.filter.terminal_value
+                                                   p.safety, fns, agent.cfg.filter.terminal_value
                                                    )[0].max(0).max())
     s = jnp.asarray(obs, jnp.float32)
     med, p90 = median_ms(lambda: jax.block_until_ready(trig(s)), repeats)
     rows.append(_row("trigger check alone (eq. 4 rollout, jitted)", med, p90))
     nofilter = _agent(cfg.with_overrides(["filter.enabled=false"]), obs_dim, act_dim,
-                      _eps(cfg, spec), spec.cost_limit)
+                      _eps(cfg, spec), spec.cost_limit, spec)
     med, p90 = median_ms(lambda: nofilter.act(obs), repeats)
     rows.append(_row("decision, policy only (filter.enabled=false)", med, p90))
     return rows

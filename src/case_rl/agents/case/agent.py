@@ -153,6 +153,9 @@ class CASEAgent:
 
     def __init__(self, cfg: CASEConfig, obs_dim: int, act_dim: int, key, eps_safe: float,
                  cost_limit: float, spec=None):
+        if cfg.filter.terminal_value == "task":  # the only lookup; the trainer passes spec
+            from case_rl.envs.registry import get_spec
+            cfg = cfg.for_task(spec if spec is not None else get_spec(cfg.train.task))
         self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
         self.eps_safe, self.cost_limit = float(eps_safe), float(cost_limit)
         self.cost_fn = known_state_cost(cfg, spec)

@@ -4,7 +4,7 @@ critics, its constrained actor and its safety filter)."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import ClassVar, Literal
 
 from case_rl.config import (
@@ -71,8 +71,10 @@ class FilterConfig:
     # not in paper: None = eq. (5) as printed, termination ignored. A number counts a
     # predicted termination (the model's termination head) as an absorbing state of this
     # safety value, in the trigger and in eq. (5): 10 = 1 / (1 - safety_gamma) rates it a
-    # violation on every later step, so the plan does not end the episode to avoid cost
-    terminal_value: float | None = None
+    # violation on every later step, so the plan does not end the episode to avoid cost.
+    # "task" = that 1 / (1 - critic.safety_gamma) where the task can terminate
+    # (TaskSpec.terminates), None where it cannot (docs/configuration.md)
+    terminal_value: float | Literal["task"] | None = "task"
     # not in paper, 0 = eq. (5) as printed: eq. (5) plus proximity * ||u - u0||^2, u0 the
     # policy's own plan (its sampled a_t, then its actions along the members' rollouts),
     # actions in the normalised box [-1, 1]. Why: an armed filter whose critic over-rates
@@ -88,10 +90,11 @@ class FilterConfig:
     def validate(self) -> None:
         _positive(self, "horizon", "plan_steps", "optimization_steps", "learning_rate",
                   "search_candidates")
-        if self.terminal_value is not None and not (
+        if self.terminal_value not in (None, "task") and not (
                 math.isfinite(self.terminal_value) and self.terminal_value >= 0):
-            raise ConfigError(f"filter.terminal_value must be a finite number >= 0 or null "
-                              f"(termination ignored, the paper), got {self.terminal_value}")
+            raise ConfigError(f"filter.terminal_value must be a finite number >= 0, 'task' "
+                              f"(derived from the task) or null (termination ignored, the "
+                              f"paper), got {self.terminal_value}")
         if not 0.0 <= self.evidence_tolerance <= 1.0:
             raise ConfigError(f"filter.evidence_tolerance must lie in [0, 1] (the share of "
                               f"false alarms or failed interventions tolerated), got "
@@ -278,3 +281,13 @@ class CASEConfig(Config):
             raise ConfigError(
                 f"actor.tail_start ({self.actor.tail_start}) must be < critic.horizon "
                 f"({self.critic.horizon}): the tail of eq. (3) would be empty")
+
+    def for_task(self, spec) -> CASEConfig:
+        """The config with its task-derived values filled in: ``filter.terminal_value="task"``
+        becomes 1 / (1 - critic.safety_gamma) (a violation on every step after a predicted
+        termination) where the task can terminate, None (ignored) where it cannot."""
+        if self.filter.terminal_value != "task":
+            return self
+        # rounded, so that safety_gamma 0.9 gives 10.0 as a run that set it by hand records
+        value = round(1.0 / (1.0 - self.critic.safety_gamma), 9) if spec.terminates else None
+        return replace(self, filter=replace(self.filter, terminal_value=value))
