@@ -190,6 +190,10 @@ def test_an_agent_built_for_a_terminating_task_reads_its_termination_head():
 
     cfg = CASEConfig().with_overrides(TINY)  # train.task: quad2d-stab, which terminates
     assert cfg.filter.terminal_value == "task"
+    assert FilterConfig().terminal_value is None  # the section alone is the paper's filter
+    with pytest.raises(ValueError, match="derived from the task"):
+        safety_filter(jnp.array([0.5]), S0, K, W, FNS_TERM,
+                      FilterConfig(horizon=3, plan_steps=2, terminal_value="task"), 2.0)
     agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
     assert agent.cfg.filter.terminal_value == pytest.approx(10.0)
     rwrl = CASEAgent(cfg, 5, 1, jax.random.PRNGKey(0), 0.5, 0.1, get_spec("rwrl-cartpole"))

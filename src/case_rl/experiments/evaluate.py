@@ -50,6 +50,9 @@ def _recorded_spaces(run_dir: Path, cfg):
         return None
     try:
         rec = json.loads(path.read_text())
+        if "terminates" not in rec["spec"] and getattr(
+                getattr(cfg, "filter", None), "terminal_value", None) == "task":
+            return None  # written before the flag: the task's own spec says it
         spec = SimpleNamespace(name=cfg.train.task, state_cost=None, **rec["spec"])
         return int(rec["obs_dim"]), int(rec["act_dim"]), spec
     except (ValueError, KeyError, TypeError) as e:

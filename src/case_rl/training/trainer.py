@@ -136,7 +136,8 @@ def write_spaces(out_dir: Path, env, spec) -> None:
         "act_dim": int(env.action_space.shape[0]),
         "env_action_low": low, "env_action_high": high,
         "spec": {"eps_safe": spec.eps_safe, "cost_limit": spec.cost_limit,
-                 "episode_steps": spec.episode_steps}}, indent=1))
+                 "episode_steps": spec.episode_steps,
+                 "terminates": bool(getattr(spec, "terminates", True))}}, indent=1))
 
 
 class DeferredInterrupt:

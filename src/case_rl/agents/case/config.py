@@ -73,8 +73,9 @@ class FilterConfig:
     # safety value, in the trigger and in eq. (5): 10 = 1 / (1 - safety_gamma) rates it a
     # violation on every later step, so the plan does not end the episode to avoid cost.
     # "task" = that 1 / (1 - critic.safety_gamma) where the task can terminate
-    # (TaskSpec.terminates), None where it cannot (docs/configuration.md)
-    terminal_value: float | Literal["task"] | None = "task"
+    # (TaskSpec.terminates), None where it cannot: CASE's default (CASEConfig.filter,
+    # docs/configuration.md), resolved by CASEConfig.for_task
+    terminal_value: float | Literal["task"] | None = None
     # not in paper, 0 = eq. (5) as printed: eq. (5) plus proximity * ||u - u0||^2, u0 the
     # policy's own plan (its sampled a_t, then its actions along the members' rollouts),
     # actions in the normalised box [-1, 1]. Why: an armed filter whose critic over-rates
@@ -262,7 +263,9 @@ class CASEConfig(Config):
         default_factory=lambda: ModelConfig(updates_per_step=1.0, classifier_layers=2))
     critic: CriticConfig = field(default_factory=CriticConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)
-    filter: FilterConfig = field(default_factory=FilterConfig)
+    # the filter counts a predicted termination where the task can terminate
+    # (docs/configuration.md, filter.terminal_value)
+    filter: FilterConfig = field(default_factory=lambda: FilterConfig(terminal_value="task"))
     train: CASETrainConfig = field(default_factory=CASETrainConfig)
 
     def check(self) -> None:

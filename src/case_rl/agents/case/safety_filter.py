@@ -74,6 +74,9 @@ def rollout_safety_values(plan, horizon: int, state, models, critics, fns: Filte
     n_planned = plan.shape[0]
     if not 1 <= n_planned <= horizon:
         raise ValueError(f"plan length {n_planned} must lie in [1, horizon={horizon}]")
+    if isinstance(terminal_value, str):
+        raise ValueError(f"terminal_value {terminal_value!r} is derived from the task: resolve "
+                         "the config with CASEConfig.for_task(spec) first (CASEAgent does)")
     counts = terminal_value is not None
     if counts and fns.dynamics_with_termination is None:
         raise ValueError("terminal_value is set but FilterFns.dynamics_with_termination is "
