@@ -144,8 +144,13 @@ def test_intervention_failures_by_hand():
     assert not evidence_disarms(float("nan"), 0.5, 0.0)
 
 
+# the trigger reads the hand-set safety critic alone: counting termination (CASE's default
+# on quad2d-stab, TINY's task) would add the untrained termination head's P(d) to it
+BY_HAND = TINY + ["filter.terminal_value=null"]
+
+
 def _agent(critic_bias: float, arming="evidence", extra=()):
-    cfg = CASEConfig().with_overrides(TINY + [f"filter.arming={arming}", *extra])
+    cfg = CASEConfig().with_overrides(BY_HAND + [f"filter.arming={arming}", *extra])
     agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
     _set_critic(agent, critic_bias)
     return agent
@@ -261,7 +266,7 @@ def test_the_arming_travels_in_the_checkpoint(tmp_path):
     from case_rl.training import checkpoint
     from case_rl.training.trainer import Trainer
 
-    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=60", "filter.arming=evidence",
+    cfg = CASEConfig().with_overrides(BY_HAND + ["train.total_steps=60", "filter.arming=evidence",
                                               "filter.evidence_tolerance=1.0"])
     trainer = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
     trainer.train()
@@ -276,7 +281,7 @@ def test_the_arming_travels_in_the_checkpoint(tmp_path):
 
 
 def test_a_filter_that_takes_over_is_disarmed_within_the_episode():
-    cfg = CASEConfig().with_overrides(TINY + ["filter.arming=evidence", "filter.disarm=true"])
+    cfg = CASEConfig().with_overrides(BY_HAND + ["filter.arming=evidence", "filter.disarm=true"])
     agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
     last = agent.params.safety.layers[-1]  # values of 5 + (a function of the state):
     agent.params = eqx.tree_at(lambda p: p.safety.layers[-1].bias, agent.params,
@@ -302,7 +307,7 @@ def test_a_filter_that_takes_over_is_disarmed_within_the_episode():
 def test_a_violation_after_few_interventions_leaves_the_filter_armed():
     # a late rescue within the episode: the filter acts only on the last 12 states before a
     # violation (all realized unsafe), the trigger quiet on the 20 safe states before
-    cfg = CASEConfig().with_overrides(TINY + ["filter.arming=evidence", "filter.disarm=true"])
+    cfg = CASEConfig().with_overrides(BY_HAND + ["filter.arming=evidence", "filter.disarm=true"])
     agent = CASEAgent(cfg, 6, 2, jax.random.PRNGKey(0), eps_safe=0.5, cost_limit=0.1)
     _set_critic(agent, 0.0)  # quiet
     agent.armed = True

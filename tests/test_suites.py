@@ -56,7 +56,7 @@ def test_every_tasks_terminates_flag_is_checked_against_its_env():
     # task's flag is checked by one of the env tests below or quad2d's in test_envs.py
     checked = set(NEVER_TERMINATE) | {n for n, _, _ in UNHEALTHY} | {"quad2d-stab",
                                                                      "quad2d-track"}
-    assert checked == set(task_names())
+    assert checked == {n for n in task_names() if ":" not in n}  # users' envs: True
     assert all(get_spec(n).terminates for n in checked - set(NEVER_TERMINATE))
     assert not any(get_spec(n).terminates for n in NEVER_TERMINATE)
 

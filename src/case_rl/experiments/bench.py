@@ -94,7 +94,7 @@ PHASE_STEPS = 200  # new env steps each timed update phase owes its model steps 
 
 def updates(cfg, spec, env) -> tuple[list[dict], dict]:
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-    agent = _agent(cfg, obs_dim, act_dim, _eps(cfg, spec), spec.cost_limit)
+    agent = _agent(cfg, obs_dim, act_dim, _eps(cfg, spec), spec.cost_limit, spec)
     buffer = _filled_buffer(cfg, env, agent)
     # the phase after an episode of PHASE_STEPS steps: at per-step rates it owes that many
     # steps' worth, at per-episode counts one episode's
@@ -167,12 +167,12 @@ def scaling(cfg, spec, env, repeats: int) -> list[dict]:
     obs, _ = env.reset(seed=0)
     rows = []
     n_up = 10
-    base_agent = _agent(cfg, obs_dim, act_dim, _eps(cfg, spec), spec.cost_limit)
+    base_agent = _agent(cfg, obs_dim, act_dim, _eps(cfg, spec), spec.cost_limit, spec)
     buffer = _filled_buffer(cfg, env, base_agent)
     for b in (32, 64, 128, 256):
         c = cfg.with_overrides([f"critic.batch_size={b}", f"actor.batch_size={b}",
                                 f"train.updates_per_episode={n_up}"])
-        agent = _agent(c, obs_dim, act_dim, _eps(cfg, spec), spec.cost_limit)
+        agent = _agent(c, obs_dim, act_dim, _eps(cfg, spec), spec.cost_limit, spec)
         agent.update(buffer)
         t = [agent.update(buffer)["time_updates"] for _ in range(3)]
         rows.append(_row(f"update pair, critic/actor batch {b}", float(np.median(t)) / n_up * 1e3,
@@ -183,7 +183,7 @@ def scaling(cfg, spec, env, repeats: int) -> list[dict]:
         for v in values:
             extra = ["filter.pessimism=mean"] if (key, v) == ("model.ensemble_size", 1) else []
             c = cfg.with_overrides([f"{key}={v}"] + extra)
-            agent = _agent(c, obs_dim, act_dim, -float("inf"), spec.cost_limit)
+            agent = _agent(c, obs_dim, act_dim, -float("inf"), spec.cost_limit, spec)
             med, p90 = median_ms(lambda agent=agent: agent.act(obs), max(5, repeats // 2))
             rows.append(_row(f"triggered decision, {key}={v}", med, p90, med / TARGET_MS))
     return rows
