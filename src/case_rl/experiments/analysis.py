@@ -75,8 +75,9 @@ def load_run(run_dir: str | Path) -> dict:
     from case_rl.experiments.evaluate import read_config
 
     config_path, path = run_files(run_dir)
-    spec = _task_spec(read_config(config_path).train.task)
-    cfg = read_config(config_path).for_task(spec)
+    cfg = read_config(config_path)
+    spec = _task_spec(cfg.train.task)
+    cfg = cfg.for_task(spec)
     raw, default = cfg.to_dict(), default_config(cfg.ALGO).for_task(spec).to_dict()
     changed = [f"{k}={_fmt(_get(raw, k))}" for k in ABLATION_KEYS
                if _get(raw, k) != _get(default, k)]

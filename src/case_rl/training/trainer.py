@@ -137,7 +137,7 @@ def write_spaces(out_dir: Path, env, spec) -> None:
         "env_action_low": low, "env_action_high": high,
         "spec": {"eps_safe": spec.eps_safe, "cost_limit": spec.cost_limit,
                  "episode_steps": spec.episode_steps,
-                 "terminates": bool(getattr(spec, "terminates", True))}}, indent=1))
+                 "terminates": bool(spec.terminates)}}, indent=1))
 
 
 class DeferredInterrupt:
