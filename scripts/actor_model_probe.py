@@ -1,0 +1,73 @@
+"""Does CASE's actor follow its model's reward? (docs/notes/defaults-across-tasks.md, 39).
+
+    python scripts/actor_model_probe.py RUN [--states 500]
+
+RUN is a CASE run directory with a checkpoint. From its replay buffer: each episode's mean
+real reward and mean sum of squared actions (the control cost's argument on the MuJoCo
+tasks), and a least-squares fit of the real reward on that sum. At buffer states, each
+model member's predicted reward (mean over states) at the buffer's own actions, at zero
+actions, at the saturated sign(a) and at the policy's deterministic action tanh(mu), and
+how saturated that action is. An actor whose action earns less predicted reward than a
+zero action, while its imagined return rises, is led by the critic's bootstrap or the
+model's predicted states, not by the model's reward.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from case_rl.core.policy import _mean_logstd
+from case_rl.experiments.evaluate import load_agent
+from case_rl.models.dynamics import predict_member
+from case_rl.training.checkpoint import find
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run")
+    ap.add_argument("--states", type=int, default=500)
+    args = ap.parse_args()
+    agent, cfg = load_agent(args.run)
+    ckpt = find(Path(args.run))
+    if ckpt is None:
+        raise SystemExit(f"{args.run}: no checkpoint (its buffer is read)")
+    d = np.load(ckpt / "buffer.npz")
+    n = int(d["size"])
+    obs, act, rew, ep = d["obs"][:n], d["act"][:n], d["reward"][:n], d["episode"][:n]
+    a2 = (act ** 2).sum(1)
+    for e in np.unique(ep):
+        m = ep == e
+        print(f"episode {int(e) + 1}: mean real reward {rew[m].mean():.3f}, "
+              f"mean sum a^2 {a2[m].mean():.3f}")
+    c0, c1 = np.linalg.lstsq(np.stack([np.ones_like(a2), a2], 1), rew, rcond=None)[0]
+    print(f"real reward ~ {c0:.3f} + {c1:.3f} * sum a^2 (least squares over the buffer)")
+
+    p = agent.params
+    idx = np.random.default_rng(0).choice(n, min(args.states, n), replace=False)
+    s, a = jnp.asarray(obs[idx]), jnp.asarray(act[idx])
+
+    def predicted(actions):  # [members]: each member's mean predicted reward
+        r = eqx.filter_vmap(
+            lambda net: predict_member(net, p.stats, s, actions, cfg.model).reward_mean)(p.model)
+        return np.asarray(r.mean(1))
+
+    mu, log_std = _mean_logstd(p.policy, s, cfg.actor, p.stats)
+    pi = jnp.tanh(mu)
+    print(f"policy tanh(mu): mean |a| {float(jnp.abs(pi).mean()):.3f}, share of components "
+          f"beyond 0.9 {float((jnp.abs(pi) > 0.9).mean()):.3f}, mean std "
+          f"{float(jnp.exp(log_std).mean()):.3f}")
+    print(f"real reward at the buffer's actions: {rew[idx].mean():.3f}")
+    for name, actions in (("buffer actions", a), ("zero actions", jnp.zeros_like(a)),
+                          ("sign(a), saturated", jnp.sign(a)), ("policy tanh(mu)", pi)):
+        r = predicted(actions)
+        print(f"model reward at {name:20s}: members' mean {r.mean():7.3f} "
+              f"(range {r.min():.3f} to {r.max():.3f})")
+
+
+if __name__ == "__main__":
+    main()
