@@ -9,7 +9,11 @@ model member's predicted reward (mean over states) at the buffer's own actions, 
 actions, at the saturated sign(a) and at the policy's deterministic action tanh(mu), and
 how saturated that action is. An actor whose action earns less predicted reward than a
 zero action, while its imagined return rises, is led by the critic's bootstrap or the
-model's predicted states, not by the model's reward.
+model's predicted states, not by the model's reward. Then eq. (3)'s objective (lambda 0:
+the tail of the TD(lambda) returns), split into its two linear parts, the predicted rewards
+(values set to 0) and the critic's bootstrap (rewards set to 0), for the policy with its
+pre-tanh mean scaled by c = 1, 0.5, 0 (the same start states and noise): which part pays
+for the policy's saturated actions.
 """
 
 from __future__ import annotations
@@ -18,9 +22,12 @@ import argparse
 from pathlib import Path
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
+from case_rl.agents.case.critics import ensemble_values, member_returns
+from case_rl.agents.case.imagination import imagine_ensemble
 from case_rl.core.policy import _mean_logstd
 from case_rl.experiments.evaluate import load_agent
 from case_rl.models.dynamics import predict_member
@@ -67,6 +74,32 @@ def main() -> None:
         r = predicted(actions)
         print(f"model reward at {name:20s}: members' mean {r.mean():7.3f} "
               f"(range {r.min():.3f} to {r.max():.3f})")
+
+    act_dim = act.shape[1]
+    key = jax.random.PRNGKey(0)
+    for c in (1.0, 0.5, 0.0):
+        last = p.policy.layers[-1]
+        scale = jnp.concatenate([jnp.full(act_dim, c), jnp.ones(act_dim)])
+        policy = eqx.tree_at(lambda m: (m.layers[-1].weight, m.layers[-1].bias), p.policy,
+                             (last.weight * scale[:, None], last.bias * scale))
+        traj = imagine_ensemble(policy, p.model, p.stats, s, key, cfg.critic.horizon,
+                                cfg.actor, cfg.model)
+        v = ensemble_values(p.value, traj.states, p.stats, cfg.critic)
+        vs = ensemble_values(p.safety, traj.states, p.stats, cfg.critic)
+        tail = cfg.actor.tail_start
+        parts = {}
+        for name, t, vv in (("rewards", traj, jnp.zeros_like(v)),
+                            ("bootstrap", traj._replace(rewards=jnp.zeros_like(traj.rewards)),
+                             v)):
+            returns, _ = member_returns(t, vv, vs, cfg.critic)
+            parts[name] = float(returns.mean(0)[tail:].mean())
+        print(f"pre-tanh mean x {c}: eq. (3) objective {parts['rewards'] + parts['bootstrap']:8.3f}"
+              f" = predicted rewards {parts['rewards']:8.3f} + critic bootstrap "
+              f"{parts['bootstrap']:8.3f}; imagined reward per step "
+              f"{float(traj.rewards.mean()):.3f}, "
+              f"mean |a| {float(jnp.abs(traj.actions).mean()):.3f}")
+        per_step = np.asarray(traj.rewards.mean(axis=(0, 2)))
+        print("    imagined reward by step: " + " ".join(f"{r:.2f}" for r in per_step))
 
 
 if __name__ == "__main__":
