@@ -1,6 +1,6 @@
 """Does CASE's actor follow its model's reward? (docs/notes/defaults-across-tasks.md, 39).
 
-    python scripts/actor_model_probe.py RUN [--states 500]
+    python scripts/actor_model_probe.py RUN [--states 500] [--refit N --horizon K]
 
 RUN is a CASE run directory with a checkpoint. From its replay buffer: each episode's mean
 real reward and mean sum of squared actions (the control cost's argument on the MuJoCo
@@ -13,12 +13,17 @@ model's predicted states, not by the model's reward. Then eq. (3)'s objective (l
 the tail of the TD(lambda) returns), split into its two linear parts, the predicted rewards
 (values set to 0) and the critic's bootstrap (rewards set to 0), for the policy with its
 pre-tanh mean scaled by c = 1, 0.5, 0 (the same start states and noise): which part pays
-for the policy's saturated actions.
+for the policy's saturated actions. With ``--refit N`` the rollout part is repeated after
+N more model steps on the buffer (a copy of the run; the NLL, plus a K-step open-loop loss
+when ``--horizon`` K > 1, as ``model.rollout_horizon``): does a better fitted model still
+drift?
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import sys
 from pathlib import Path
 
 import equinox as eqx
@@ -31,13 +36,19 @@ from case_rl.agents.case.imagination import imagine_ensemble
 from case_rl.core.policy import _mean_logstd
 from case_rl.experiments.evaluate import load_agent
 from case_rl.models.dynamics import predict_member
+from case_rl.models.training import train_model_phase
 from case_rl.training.checkpoint import find
+
+sys.path.insert(0, str(Path(__file__).parent))
+from quadruped_probe import copy_run  # noqa: E402  (a sibling script)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run")
     ap.add_argument("--states", type=int, default=500)
+    ap.add_argument("--refit", type=int, default=0, help="more model steps, then again")
+    ap.add_argument("--horizon", type=int, default=1, help="open-loop steps of the refit")
     args = ap.parse_args()
     agent, cfg = load_agent(args.run)
     ckpt = find(Path(args.run))
@@ -75,7 +86,22 @@ def main() -> None:
         print(f"model reward at {name:20s}: members' mean {r.mean():7.3f} "
               f"(range {r.min():.3f} to {r.max():.3f})")
 
-    act_dim = act.shape[1]
+    drift(p, cfg, s, act.shape[1])
+    if args.refit:
+        tr = copy_run(Path(args.run))
+        mcfg = dataclasses.replace(tr.agent.cfg.model, rollout_horizon=args.horizon,
+                                   updates_per_step=None, updates_per_episode=50)
+        model, opt = tr.agent.params.model, tr.agent.opt_states.model
+        for _ in range(-(-args.refit // 50)):
+            model, stats, opt, nll, _ = train_model_phase(model, opt, tr.buffer, mcfg, new=0)
+        print(f"after {args.refit} more model steps at horizon {args.horizon} (NLL {nll:.1f}):")
+        drift(eqx.tree_at(lambda q: (q.model, q.stats), p, (model, stats)), cfg, s,
+              act.shape[1])
+
+
+def drift(p, cfg, s, act_dim: int) -> None:
+    """Eq. (3)'s objective, split, and the imagined reward by step, for the policy with
+    its pre-tanh mean scaled by c."""
     key = jax.random.PRNGKey(0)
     for c in (1.0, 0.5, 0.0):
         last = p.policy.layers[-1]
@@ -100,6 +126,9 @@ def main() -> None:
               f"mean |a| {float(jnp.abs(traj.actions).mean()):.3f}")
         per_step = np.asarray(traj.rewards.mean(axis=(0, 2)))
         print("    imagined reward by step: " + " ".join(f"{r:.2f}" for r in per_step))
+        # the members' spread: each member rolls its own trajectory from the same starts
+        spread = np.asarray(traj.rewards.std(axis=0).mean(axis=1))
+        print("    members' std of it:      " + " ".join(f"{r:.2f}" for r in spread))
 
 
 if __name__ == "__main__":
