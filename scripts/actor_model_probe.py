@@ -31,9 +31,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from case_rl.agents.case.actor import constrained_objective
 from case_rl.agents.case.critics import ensemble_values, member_returns
 from case_rl.agents.case.imagination import imagine_ensemble
-from case_rl.core.policy import _mean_logstd
+from case_rl.core.policy import policy_mean_logstd
 from case_rl.experiments.evaluate import load_agent
 from case_rl.models.dynamics import predict_member
 from case_rl.models.training import train_model_phase
@@ -74,7 +75,7 @@ def main() -> None:
             lambda net: predict_member(net, p.stats, s, actions, cfg.model).reward_mean)(p.model)
         return np.asarray(r.mean(1))
 
-    mu, log_std = _mean_logstd(p.policy, s, cfg.actor, p.stats)
+    mu, log_std = policy_mean_logstd(p.policy, s, cfg.actor, p.stats)
     pi = jnp.tanh(mu)
     print(f"policy tanh(mu): mean |a| {float(jnp.abs(pi).mean()):.3f}, share of components "
           f"beyond 0.9 {float((jnp.abs(pi) > 0.9).mean()):.3f}, mean std "
@@ -117,8 +118,10 @@ def drift(p, cfg, s, act_dim: int) -> None:
         for name, t, vv in (("rewards", traj, jnp.zeros_like(v)),
                             ("bootstrap", traj._replace(rewards=jnp.zeros_like(traj.rewards)),
                              v)):
-            returns, _ = member_returns(t, vv, vs, cfg.critic)
-            parts[name] = float(returns.mean(0)[tail:].mean())
+            returns, costs = member_returns(t, vv, vs, cfg.critic)
+            # eq. (3) at lambda = 0: the tail of the ensemble-mean reward returns
+            parts[name] = float(constrained_objective(returns.mean(0), costs.mean(0), 0.0,
+                                                      tail)[0])
         print(f"pre-tanh mean x {c}: eq. (3) objective {parts['rewards'] + parts['bootstrap']:8.3f}"
               f" = predicted rewards {parts['rewards']:8.3f} + critic bootstrap "
               f"{parts['bootstrap']:8.3f}; imagined reward per step "

@@ -426,12 +426,12 @@ def test_sac_starts_with_unit_standard_deviation():
     """OmniSafe's SAC actor starts with std ~ 1; the smooth log-std squash would otherwise
     start it at exp(-9)."""
     from case_rl.agents.sac_lag import losses
-    from case_rl.core.policy import _mean_logstd
+    from case_rl.core.policy import policy_mean_logstd
     from case_rl.models.dynamics import identity_stats
 
     cfg = default_config("sac-lag")
     actor = losses.init_actor(jax.random.PRNGKey(0), 6, 2, cfg)
-    _, log_std = _mean_logstd(actor, jnp.zeros((4, 6)), cfg.actor, identity_stats(6, 2))
+    _, log_std = policy_mean_logstd(actor, jnp.zeros((4, 6)), cfg.actor, identity_stats(6, 2))
     np.testing.assert_allclose(log_std, 0.0, atol=0.05)
 
 

@@ -33,7 +33,8 @@ def init_policy(key, obs_dim: int, act_dim: int, cfg: ActorConfig) -> eqx.nn.MLP
                        (last.weight * 0.01, jnp.zeros_like(last.bias)))
 
 
-def _mean_logstd(policy, obs, cfg: ActorConfig, stats):
+def policy_mean_logstd(policy, obs, cfg: ActorConfig, stats):
+    """The tanh-Gaussian's pre-tanh mean mu and its log-std, bounded smoothly."""
     out = apply_mlp(policy, normalise_obs(stats, obs) if cfg.normalize_inputs else obs)
     act_dim = out.shape[-1] // 2
     mu, raw = out[..., :act_dim], out[..., act_dim:]
@@ -44,19 +45,19 @@ def _mean_logstd(policy, obs, cfg: ActorConfig, stats):
 
 def policy_pre_tanh_mean(policy, obs, cfg: ActorConfig, stats):
     """mu before the tanh squash: the divergence checks read its size (core/checks.py)."""
-    return _mean_logstd(policy, obs, cfg, stats)[0]
+    return policy_mean_logstd(policy, obs, cfg, stats)[0]
 
 
 def policy_mean_action(policy, obs, cfg: ActorConfig, stats):
     """Deterministic action tanh(mu): used in the filter's rollouts and at evaluation.
     ``stats`` (ModelStats) standardise the input when ``cfg.normalize_inputs``."""
-    mu, _ = _mean_logstd(policy, obs, cfg, stats)
+    mu, _ = policy_mean_logstd(policy, obs, cfg, stats)
     return jnp.tanh(mu)
 
 
 def policy_sample(policy, obs, key, cfg: ActorConfig, stats):
     """Reparameterised sample in [-1, 1] and its log-probability."""
-    mu, log_std = _mean_logstd(policy, obs, cfg, stats)
+    mu, log_std = policy_mean_logstd(policy, obs, cfg, stats)
     eps = jax.random.normal(key, mu.shape)
     pre = mu + jnp.exp(log_std) * eps
     action = jnp.tanh(pre)
