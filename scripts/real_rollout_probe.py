@@ -16,6 +16,7 @@ policy's value and the episodes are older policies', so only the last episodes c
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import equinox as eqx
@@ -29,6 +30,9 @@ from case_rl.envs import make
 from case_rl.experiments.evaluate import load_agent
 from case_rl.models.dynamics import predict_member
 from case_rl.training.checkpoint import find
+
+sys.path.insert(0, str(Path(__file__).parent))
+from quadruped_probe import discounted_to_go  # noqa: E402  (a sibling script)
 
 K = 12
 
@@ -85,14 +89,11 @@ def main() -> None:
 
     d = np.load(find(Path(args.run)) / "buffer.npz")
     n = int(d["size"])
-    obs, rew, ep, term = d["obs"][:n], d["reward"][:n], d["episode"][:n], d["terminated"][:n]
+    obs, rew, ep = d["obs"][:n], d["reward"][:n], d["episode"][:n]
     gamma = cfg.critic.gamma
     for e in np.unique(ep)[-3:]:
         rows = np.where(ep == e)[0]
-        to_go, acc = np.zeros(len(rows)), 0.0
-        for j in range(len(rows) - 1, -1, -1):
-            acc = rew[rows[j]] + gamma * acc * (1.0 - term[rows[j]])
-            to_go[j] = acc
+        to_go = discounted_to_go(rew[rows], gamma)  # an episode ends at its last row
         s = jnp.broadcast_to(jnp.asarray(obs[rows]), (members, len(rows), obs.shape[1]))
         v = np.asarray(ensemble_values(p.value, s, p.stats, cfg.critic)).mean(0)
         head = slice(0, max(1, len(rows) - 300))
