@@ -6,9 +6,10 @@ A fresh model (RUN's model config with the overrides, seed 0) is trained ``--ste
 steps on RUN's replay buffer by the library's own model phase; then, on the rows of
 ``--test`` (another run of the same task: rows the model never saw; default RUN itself),
 the ensemble-mean reward's absolute error binned by the action's sum of squares (the
-MuJoCo robots' control cost is 0.5 or 0.1 times it), and the next state's error in units
-of the delta's std. Beside it the least-squares fit of the reward on [1, s, a, a^2] over
-the same rows: what a model that fits the control cost reaches.
+control cost is 0.5 times it on Ant, 0.1 on HalfCheetah, 0.001 on Hopper and Walker2d),
+and the next state's error in units of the delta's std. Beside it the least-squares fit
+of the reward on [1, s, a, a^2] over the same rows: what a model that fits the control
+cost reaches.
 """
 
 from __future__ import annotations
@@ -42,14 +43,10 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="model.KEY=VALUE")
     args = ap.parse_args()
     tr = copy_run(Path(args.run))
-    over = {}
-    for kv in args.set:
-        key, value = kv.removeprefix("model.").split("=", 1)
-        old = getattr(tr.agent.cfg.model, key)
-        over[key] = value if isinstance(old, str) else type(old)(value)
+    # the run's own config with the overrides, parsed and validated as by `--set`
+    model_cfg = tr.cfg.with_overrides(args.set).model
     # one phase = 50 steps on the whole buffer, as a run's phase after an episode
-    cfg = dataclasses.replace(tr.agent.cfg.model, updates_per_step=None,
-                              updates_per_episode=50, **over)
+    cfg = dataclasses.replace(model_cfg, updates_per_step=None, updates_per_episode=50)
     b = tr.buffer
     model = init_model(jax.random.PRNGKey(0), b.view("obs").shape[1], b.view("act").shape[1],
                        cfg)
@@ -68,7 +65,8 @@ def main() -> None:
     r_lin = x @ np.linalg.lstsq(x, rew, rcond=None)[0]
     state_err = np.abs(np.asarray(pred.next_mean).mean(0) - nxt) / np.asarray(stats.delta_std)
     a2 = (act ** 2).sum(1)
-    print(f"{over or 'RUN config'}: {args.steps} steps ({time.time() - t0:.0f} s), "
+    print(f"{' '.join(args.set) or 'the run config'}: {args.steps} steps "
+          f"({time.time() - t0:.0f} s), "
           f"last NLL {nll:.1f}; scored on {n} rows of {args.test or args.run}")
     for lo, hi in BINS:
         m = (a2 >= lo) & (a2 < hi)

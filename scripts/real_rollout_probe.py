@@ -3,14 +3,15 @@
     python scripts/real_rollout_probe.py RUN [--steps 300] [--seed 123]
 
 RUN is a CASE run directory with a checkpoint. Its policy (sampled, as in exploration,
-no filter) acts on the real task for up to ``--steps`` steps. From every third real state
-of that episode the ensemble predicts 12 steps twice: open loop with the real actions,
-and closed loop with the policy acting on the model's own states (the actor's imagined
-rollout, with mean next states). Printed by step: the real reward, both predictions.
-Then the value critic against what the buffer's episodes realised: the members' mean
-V(s) and the discounted reward-to-go (gamma of the critic) at each episode's states that
-have at least 300 steps ahead (the first state of a shorter episode). V is the current
-policy's value and the episodes are older policies', so only the last episodes compare.
+no filter) acts on the real task for up to ``--steps`` steps. From every third real
+state of that episode the ensemble predicts H steps (the critic's horizon) twice: open
+loop with the real actions, and closed loop with the policy acting on the model's own
+states (the actor's imagined rollout, with mean next states). Printed by step: the real
+reward, both predictions. Then the value critic against what the buffer's episodes
+realised: the members' mean V(s) and the discounted reward-to-go (gamma of the critic)
+at each episode's states that have at least 300 steps ahead (the first state of a
+shorter episode). V is the current policy's value and the episodes are older policies',
+so only the last episodes compare.
 """
 
 from __future__ import annotations
@@ -33,8 +34,6 @@ from case_rl.training.checkpoint import find
 
 sys.path.insert(0, str(Path(__file__).parent))
 from quadruped_probe import discounted_to_go  # noqa: E402  (a sibling script)
-
-K = 12
 
 
 def main() -> None:
@@ -60,7 +59,7 @@ def main() -> None:
             break
     s_real, a_real = np.array(states, np.float32), np.array(actions, np.float32)
     r_real = np.array(rewards)
-    t = len(a_real)
+    t, K = len(a_real), cfg.critic.horizon
     print(f"real episode: {t} steps, reward {r_real.mean():.2f} a step, mean sum a^2 "
           f"{(a_real ** 2).sum(1).mean():.2f}")
     if t <= K:
