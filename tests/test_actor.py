@@ -4,7 +4,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from case_rl.agents.case.actor import constrained_objective, lagrange_update
+from case_rl.agents.case.actor import constrained_objective, lagrange_update, pessimistic_return
+from case_rl.agents.case.config import ActorConfig
+from case_rl.config import ConfigError
 from case_rl.data.replay import ReplayBuffer
 
 
@@ -22,6 +24,16 @@ def test_tail_only_objective_and_normalisation():
     # lambda = 0: plain mean tail return
     obj0, _ = constrained_objective(returns, costs, 0.0, k)
     assert float(obj0) == pytest.approx(5.0)
+
+
+def test_pessimistic_return_is_mean_less_kappa_std_over_members():
+    # [B=2, H=1, N=2]: members 1 and 3 on the first start, 5 and 5 on the second
+    returns = jnp.array([[[1.0, 5.0]], [[3.0, 5.0]]])
+    # by hand: means 2 and 5, population stds 1 and 0
+    np.testing.assert_allclose(pessimistic_return(returns, 0.0), [[2.0, 5.0]])
+    np.testing.assert_allclose(pessimistic_return(returns, 1.5), [[2.0 - 1.5, 5.0]])
+    with pytest.raises(ConfigError, match="reward_pessimism must be >= 0"):
+        ActorConfig(reward_pessimism=-1.0).validate()
 
 
 def test_lagrange_rises_when_cost_exceeds_limit_and_falls_to_zero():

@@ -7,9 +7,11 @@ import pytest
 
 from case_rl.config import ModelConfig
 from case_rl.models.dynamics import (
+    beta_gaussian_nll,
     fit_stats,
     init_model,
     make_model_optimizer,
+    model_loss,
     model_nll,
     model_train,
     predict_member,
@@ -68,6 +70,38 @@ def test_predictions_match_linear_gaussian_system(trained):
         assert np.abs(np.asarray(pred.reward_mean) - test["reward"]).mean() < 0.05
         cost_pred = np.asarray(pred.cost_logit) > 0
         assert (cost_pred == (test["cost"] > 0.5)).mean() > 0.95
+
+
+def test_beta_nll_gradients_by_hand():
+    # x = 1, mu = 0, var = 4: plain NLL's d/dmu = -(x - mu) / var = -0.25; beta-NLL's is
+    # var**beta times that: -0.5 at beta 0.5, -1 (squared error's) at beta 1. At beta 1
+    # d/dlogvar = var * 0.5 * (1 - (x - mu)**2 / var) = 4 * 0.5 * 0.75 = 1.5
+    x, logvar = 1.0, float(np.log(4.0))
+    for beta, d_mu in ((0.0, -0.25), (0.5, -0.5), (1.0, -1.0)):
+        g = jax.grad(beta_gaussian_nll, argnums=1)(x, 0.0, logvar, beta)
+        assert float(g) == pytest.approx(d_mu, rel=1e-5)
+    g_lv = jax.grad(beta_gaussian_nll, argnums=2)(x, 0.0, logvar, 1.0)
+    assert float(g_lv) == pytest.approx(1.5, rel=1e-5)
+    # the value is the NLL times var**beta
+    plain = 0.5 * (0.25 + np.log(4.0) + np.log(2 * np.pi))
+    assert float(beta_gaussian_nll(x, 0.0, logvar, 1.0)) == pytest.approx(4 * plain, rel=1e-5)
+
+
+def test_beta_nll_trains_on_beta_and_reports_the_plain_nll():
+    data = _data(np.random.default_rng(1), 32)
+    stats = fit_stats(data["obs"], data["act"], data["next_obs"], data["reward"])
+    batch = {k: np.stack([v, v]) for k, v in data.items()}
+    w = np.ones((2, 32), np.float32)
+    plain_cfg = ModelConfig(ensemble_size=2, hidden_layers=1, hidden_units=8)
+    beta_cfg = ModelConfig(ensemble_size=2, hidden_layers=1, hidden_units=8, nll_beta=1.0)
+    net = init_model(jax.random.PRNGKey(0), 2, 1, plain_cfg)
+    loss0, nll0 = model_loss(net, stats, batch, w, plain_cfg)
+    loss1, nll1 = model_loss(net, stats, batch, w, beta_cfg)
+    assert float(loss0) == pytest.approx(float(nll0))
+    assert float(nll1) == pytest.approx(float(nll0), rel=1e-6)  # logged: the plain NLL
+    assert abs(float(loss1) - float(loss0)) > 1e-3  # trained on: the beta-weighted loss
+    with pytest.raises(ValueError, match=r"nll_beta must be in \[0, 1\]"):
+        ModelConfig(nll_beta=2.0).validate()
 
 
 def test_bootstrap_weights_zero_out_a_member():

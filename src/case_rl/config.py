@@ -52,6 +52,10 @@ class ModelConfig:
     min_logvar: float = -10.0  # not in paper: soft lower bound of the learned log-variance
     max_logvar: float = 0.5  # not in paper: soft upper bound of the learned log-variance
     weight_decay: float = 1e-5  # not in paper
+    # not in paper: beta > 0 = train on the beta-NLL (each Gaussian term weighted by its
+    # variance**beta, no gradient through the weight; 1 = the means by squared error, the
+    # variances still learned); 0 = the plain NLL (docs/configuration.md, model.nll_beta)
+    nll_beta: float = 0.0
     # not in paper: "learned" = the cost head's P(I(s') = 1) in imagination (the paper);
     # "known" = the task's own cost function of the state (TaskSpec.state_cost)
     cost_source: Literal["learned", "known"] = "learned"
@@ -76,6 +80,9 @@ class ModelConfig:
     def validate(self) -> None:
         _positive(self, "ensemble_size", "hidden_layers", "hidden_units", "batch_size",
                   "updates_per_episode", "learning_rate", "rollout_horizon", "rollout_batch")
+        if not 0 <= self.nll_beta <= 1:
+            raise ConfigError(f"model.nll_beta must be in [0, 1] (0 = the plain NLL, 1 = "
+                              f"squared-error means), got {self.nll_beta}")
         if self.updates_per_step is not None and not self.updates_per_step > 0:
             raise ConfigError("model.updates_per_step must be > 0, or null for "
                               "model.updates_per_episode after every episode")

@@ -153,9 +153,19 @@ def gaussian_nll(x, mu, logvar):
     return 0.5 * (jnp.square(x - mu) * jnp.exp(-logvar) + logvar + jnp.log(2 * jnp.pi))
 
 
-def _sample_nll(net, stats: ModelStats, batch: dict, cfg: ModelConfig):
+def beta_gaussian_nll(x, mu, logvar, beta: float):
+    """beta-NLL (Seitzer et al., 2022): the NLL times variance**beta, no gradient through
+    that weight. The mean's gradient is (mu - x) / var**(1 - beta): beta = 1 is squared
+    error's, beta = 0 the plain NLL's, which moves the mean least where the variance is
+    largest."""
+    return gaussian_nll(x, mu, logvar) * jax.lax.stop_gradient(jnp.exp(beta * logvar))
+
+
+def _sample_nll(net, stats: ModelStats, batch: dict, cfg: ModelConfig, beta: float = 0.0):
     """Each row's NLL under its member, [B, n]; ``batch`` arrays have the ensemble axis
-    first."""
+    first. ``beta`` > 0: the Gaussian terms' beta-NLL (Seitzer et al., 2022), each weighted
+    by its own variance**beta with no gradient through the weight, the training loss of
+    ``model.nll_beta``; 0 = the plain NLL (what is logged and early-stopped on)."""
     obs_dim = batch["obs"].shape[-1]
     x = (jnp.concatenate([batch["obs"], batch["act"]], -1) - stats.in_mean) / stats.in_std
     # a next_state classifier learns I and d from the true next state
@@ -164,17 +174,21 @@ def _sample_nll(net, stats: ModelStats, batch: dict, cfg: ModelConfig):
     mu, logvar, r_mu, r_logvar, c_logit, d_logit = _split(raw, obs_dim, cfg)
     delta_n = (batch["next_obs"] - batch["obs"] - stats.delta_mean) / stats.delta_std
     reward_n = (batch["reward"] - stats.reward_mean) / stats.reward_std
-    nll = (gaussian_nll(delta_n, mu, logvar).sum(-1)
-           + gaussian_nll(reward_n, r_mu, r_logvar)
-           + optax.sigmoid_binary_cross_entropy(c_logit, batch["cost"])
-           + optax.sigmoid_binary_cross_entropy(d_logit, batch["terminated"]))
-    return nll
+    # beta > 0: plain NLL lets the rows it fits worst (largest learned variance) barely
+    # move the mean, Ant's extreme actions among them (docs/configuration.md)
+    return (beta_gaussian_nll(delta_n, mu, logvar, beta).sum(-1)
+            + beta_gaussian_nll(reward_n, r_mu, r_logvar, beta)
+            + optax.sigmoid_binary_cross_entropy(c_logit, batch["cost"])
+            + optax.sigmoid_binary_cross_entropy(d_logit, batch["terminated"]))
+
+
+def _weighted_mean(nll, weights):
+    return jnp.sum(weights * nll) / jnp.maximum(jnp.sum(weights), 1.0)
 
 
 def model_nll(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig):
     """Bootstrap-weighted mean NLL; ``batch`` arrays have the ensemble axis first."""
-    nll = _sample_nll(net, stats, batch, cfg)
-    return jnp.sum(weights * nll) / jnp.maximum(jnp.sum(weights), 1.0)
+    return _weighted_mean(_sample_nll(net, stats, batch, cfg), weights)
 
 
 def member_nll(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig):
@@ -210,11 +224,15 @@ def open_loop_loss(net, stats: ModelStats, windows, cfg: ModelConfig):
 
 
 def model_loss(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig, windows=None):
-    """(the loss, its NLL part): the NLL, plus the open-loop term when ``windows`` are
-    given (rollout_horizon > 1). The NLL part is what the logs' ``model_nll`` reports
-    at every horizon."""
-    nll = model_nll(net, stats, batch, weights, cfg)
-    return (nll if windows is None else nll + open_loop_loss(net, stats, windows, cfg)), nll
+    """(the loss, its NLL part): the NLL (beta-NLL with ``model.nll_beta`` > 0), plus the
+    open-loop term when ``windows`` are given (rollout_horizon > 1). The NLL part, plain
+    at every beta and horizon, is what the logs' ``model_nll`` reports."""
+    if cfg.nll_beta > 0:
+        loss = _weighted_mean(_sample_nll(net, stats, batch, cfg, cfg.nll_beta), weights)
+        nll = jax.lax.stop_gradient(model_nll(net, stats, batch, weights, cfg))
+    else:
+        loss = nll = model_nll(net, stats, batch, weights, cfg)
+    return (loss if windows is None else loss + open_loop_loss(net, stats, windows, cfg)), nll
 
 
 def make_model_optimizer(cfg: ModelConfig):

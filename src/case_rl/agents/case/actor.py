@@ -6,6 +6,9 @@
 R and C are the ensemble means of the per-member TD(lambda) returns R^i and C^i. The
 paper writes "+ lam C"; with C a cost to be kept below l the penalty enters with a
 minus sign (equivalently C is a negative reward), which is what we implement.
+
+Not in the paper: ``actor.reward_pessimism`` kappa > 0 replaces R by the lower confidence
+bound mean_i R^i - kappa std_i R^i (docs/configuration.md, actor.reward_pessimism).
 """
 
 from __future__ import annotations
@@ -21,6 +24,15 @@ def constrained_objective(returns, cost_returns, lagrange, tail_start: int):
     tail_r = returns[tail_start:]
     tail_c = cost_returns[tail_start:]
     return jnp.mean(tail_r - lagrange * tail_c) / (1.0 + lagrange), jnp.mean(tail_c)
+
+
+def pessimistic_return(returns, kappa: float):
+    """Ensemble mean of the member returns ``[B, H, N]`` less kappa times their std over
+    members (population std); kappa = 0 is the paper's mean."""
+    mean = returns.mean(0)
+    if kappa == 0:
+        return mean
+    return mean - kappa * returns.std(0)
 
 
 def lagrange_update(lagrange, constraint_value, cost_limit: float, lr: float):
@@ -40,7 +52,8 @@ def actor_loss(policy, others, safe_starts, key, lagrange, cfgs):
     vs = ensemble_values(safety, traj.states, stats, critic_cfg)
     returns, cost_returns = member_returns(traj, v, vs, critic_cfg)
     objective, cost_tail = constrained_objective(
-        returns.mean(0), cost_returns.mean(0), lagrange, actor_cfg.tail_start)
+        pessimistic_return(returns, actor_cfg.reward_pessimism), cost_returns.mean(0),
+        lagrange, actor_cfg.tail_start)
     entropy = -jnp.mean(traj.log_probs)
     loss = -objective - actor_cfg.entropy_coef * entropy
     return loss, {"objective": objective, "cost_return": cost_tail, "entropy": entropy,

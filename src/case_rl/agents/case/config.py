@@ -195,6 +195,9 @@ class ActorConfig:
     tail_start: int = 4
     batch_size: int = 64  # not in paper: safe start states per actor update
     entropy_coef: float = 1e-3  # not in paper
+    # not in paper: kappa > 0 = the objective's R is mean_i R^i - kappa std_i R^i, a lower
+    # confidence bound over the members; 0 = the paper's mean (docs/configuration.md)
+    reward_pessimism: float = 0.0
     grad_clip: float = 100.0  # not in paper
     min_log_std: float = -5.0  # not in paper
     max_log_std: float = 1.0  # not in paper
@@ -221,6 +224,9 @@ class ActorConfig:
             raise ConfigError("actor.lagrange_init must be >= 0 (lambda >= 0)")
         if self.entropy_coef < 0:
             raise ConfigError("actor.entropy_coef must be >= 0")
+        if not self.reward_pessimism >= 0:
+            raise ConfigError(f"actor.reward_pessimism must be >= 0 (0 = the paper's mean), "
+                              f"got {self.reward_pessimism}")
         if self.cost_limit is not None and self.cost_limit < 0:
             raise ConfigError("actor.cost_limit must be >= 0 or null")
         if not self.min_log_std < self.max_log_std:
