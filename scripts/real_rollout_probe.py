@@ -7,11 +7,12 @@ no filter) acts on the real task for up to ``--steps`` steps. From every third r
 state of that episode the ensemble predicts H steps (the critic's horizon) twice: open
 loop with the real actions, and closed loop with the policy acting on the model's own
 states (the actor's imagined rollout, with mean next states). Printed by step: the real
-reward, both predictions. Then the value critic against what the buffer's episodes
-realised: the members' mean V(s) and the discounted reward-to-go (gamma of the critic)
-at each episode's states that have at least 300 steps ahead (the first state of a
-shorter episode). V is the current policy's value and the episodes are older policies',
-so only the last episodes compare.
+reward, both predictions, with the members' disagreement (their std) on the reward and
+the next state, and the open loop's next-state error. Then the value critic against what
+the buffer's episodes realised: the members' mean V(s) and the discounted reward-to-go
+(gamma of the critic) at each episode's states that have at least 300 steps ahead (the
+first state of a shorter episode). V is the current policy's value and the episodes are
+older policies', so only the last episodes compare.
 """
 
 from __future__ import annotations
@@ -68,6 +69,8 @@ def main() -> None:
     s0 = jnp.asarray(s_real[starts])
     acts = jnp.asarray(np.stack([a_real[starts + k] for k in range(K)]))
     members = cfg.model.ensemble_size
+    delta_std = np.asarray(p.stats.delta_std)
+    real_next = np.stack([s_real[starts + k + 1] for k in range(K)])
     for closed in (False, True):
         def roll(net, key, closed=closed):
             def step(s, xs):
@@ -75,15 +78,23 @@ def main() -> None:
                 if closed:
                     a = policy_sample(p.policy, s, k, cfg.actor, p.stats)[0]
                 pred = predict_member(net, p.stats, s, a, cfg.model)
-                return pred.next_mean, pred.reward_mean
+                return pred.next_mean, (pred.next_mean, pred.reward_mean)
             return jax.lax.scan(step, s0, (jax.random.split(key, K), acts))[1]
-        r = eqx.filter_vmap(roll, in_axes=(eqx.if_array(0), 0))(
+        nxt, r = eqx.filter_vmap(roll, in_axes=(eqx.if_array(0), 0))(
             p.model, jax.random.split(jax.random.PRNGKey(0), members))
+        nxt, r = np.asarray(nxt), np.asarray(r)  # [B, K, starts, ...]
         name = "closed loop (the policy on the model's states)" if closed else \
             "open loop (the real actions)"
-        print(f"  model reward, {name:46s}: "
-              + " ".join(f"{x:5.2f}" for x in np.asarray(r.mean((0, 2)))))
-    print(f"  real reward{'':49s}: " + " ".join(f"{r_real[starts + k].mean():5.2f}"
+        rows = {f"model reward, {name}": r.mean((0, 2)),
+                "  members' disagreement (std over members), reward": r.std(0).mean(-1),
+                "  members' disagreement, next state / delta std":
+                    (nxt.std(0) / delta_std).mean((-1, -2))}
+        if not closed:
+            rows["  error of the members' mean, next state / delta std"] = \
+                (np.abs(nxt.mean(0) - real_next) / delta_std).mean((-1, -2))
+        for label, values in rows.items():
+            print(f"  {label:62s}: " + " ".join(f"{x:5.2f}" for x in values))
+    print(f"  real reward{'':53s}: " + " ".join(f"{r_real[starts + k].mean():5.2f}"
                                                 for k in range(K)))
 
     d = np.load(find(Path(args.run)) / "buffer.npz")
