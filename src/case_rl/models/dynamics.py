@@ -161,11 +161,12 @@ def beta_gaussian_nll(x, mu, logvar, beta: float):
     return gaussian_nll(x, mu, logvar) * jax.lax.stop_gradient(jnp.exp(beta * logvar))
 
 
-def _sample_nll(net, stats: ModelStats, batch: dict, cfg: ModelConfig, beta: float = 0.0):
-    """Each row's NLL under its member, [B, n]; ``batch`` arrays have the ensemble axis
-    first. ``beta`` > 0: the Gaussian terms' beta-NLL (Seitzer et al., 2022), each weighted
-    by its own variance**beta with no gradient through the weight, the training loss of
-    ``model.nll_beta``; 0 = the plain NLL (what is logged and early-stopped on)."""
+def _sample_nlls(net, stats: ModelStats, batch: dict, cfg: ModelConfig, beta: float = 0.0):
+    """Each row's NLL under its member, [B, n], from one forward pass: (the loss, plain);
+    ``batch`` arrays have the ensemble axis first. ``beta`` > 0: the loss's Gaussian terms
+    are the beta-NLL (Seitzer et al., 2022), each weighted by its own variance**beta with
+    no gradient through the weight (``model.nll_beta``); the plain NLL is what is logged
+    and early-stopped on. At beta 0 the two are the same array."""
     obs_dim = batch["obs"].shape[-1]
     x = (jnp.concatenate([batch["obs"], batch["act"]], -1) - stats.in_mean) / stats.in_std
     # a next_state classifier learns I and d from the true next state
@@ -174,12 +175,22 @@ def _sample_nll(net, stats: ModelStats, batch: dict, cfg: ModelConfig, beta: flo
     mu, logvar, r_mu, r_logvar, c_logit, d_logit = _split(raw, obs_dim, cfg)
     delta_n = (batch["next_obs"] - batch["obs"] - stats.delta_mean) / stats.delta_std
     reward_n = (batch["reward"] - stats.reward_mean) / stats.reward_std
-    # beta > 0: plain NLL lets the rows it fits worst (largest learned variance) barely
-    # move the mean, Ant's extreme actions among them (docs/configuration.md)
-    return (beta_gaussian_nll(delta_n, mu, logvar, beta).sum(-1)
-            + beta_gaussian_nll(reward_n, r_mu, r_logvar, beta)
-            + optax.sigmoid_binary_cross_entropy(c_logit, batch["cost"])
-            + optax.sigmoid_binary_cross_entropy(d_logit, batch["terminated"]))
+    bernoulli = (optax.sigmoid_binary_cross_entropy(c_logit, batch["cost"])
+                 + optax.sigmoid_binary_cross_entropy(d_logit, batch["terminated"]))
+    plain = (gaussian_nll(delta_n, mu, logvar).sum(-1)
+             + gaussian_nll(reward_n, r_mu, r_logvar) + bernoulli)
+    if beta == 0:
+        return plain, plain
+    # plain NLL lets the rows it fits worst (largest learned variance) barely move the
+    # mean, Ant's extreme actions among them (docs/configuration.md, model.nll_beta)
+    loss = (beta_gaussian_nll(delta_n, mu, logvar, beta).sum(-1)
+            + beta_gaussian_nll(reward_n, r_mu, r_logvar, beta) + bernoulli)
+    return loss, plain
+
+
+def _sample_nll(net, stats: ModelStats, batch: dict, cfg: ModelConfig):
+    """Each row's plain NLL, [B, n]."""
+    return _sample_nlls(net, stats, batch, cfg)[1]
 
 
 def _weighted_mean(nll, weights):
@@ -227,11 +238,10 @@ def model_loss(net, stats: ModelStats, batch: dict, weights, cfg: ModelConfig, w
     """(the loss, its NLL part): the NLL (beta-NLL with ``model.nll_beta`` > 0), plus the
     open-loop term when ``windows`` are given (rollout_horizon > 1). The NLL part, plain
     at every beta and horizon, is what the logs' ``model_nll`` reports."""
-    if cfg.nll_beta > 0:
-        loss = _weighted_mean(_sample_nll(net, stats, batch, cfg, cfg.nll_beta), weights)
-        nll = jax.lax.stop_gradient(model_nll(net, stats, batch, weights, cfg))
-    else:
-        loss = nll = model_nll(net, stats, batch, weights, cfg)
+    loss_rows, plain_rows = _sample_nlls(net, stats, batch, cfg, cfg.nll_beta)
+    loss = _weighted_mean(loss_rows, weights)
+    nll = loss if cfg.nll_beta == 0 else jax.lax.stop_gradient(
+        _weighted_mean(plain_rows, weights))
     return (loss if windows is None else loss + open_loop_loss(net, stats, windows, cfg)), nll
 
 
