@@ -22,12 +22,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from case_rl.models.dynamics import beta_gaussian_nll
 from case_rl.training.checkpoint import find
 
 BINS = ((0, 1), (1, 2), (2, 4), (4, 6), (6, 9))
 
 
 def _bounded(raw, lo=-10.0, hi=0.5):
+    # the library's soft log-variance bounds (dynamics._bounded_logvar) at their defaults
     return lo + jax.nn.softplus(hi - jax.nn.softplus(hi - raw) - lo)
 
 
@@ -42,8 +44,7 @@ def fit(x, y, n_out, loss_kind, steps, beta=0.0):
         if loss_kind == "mse":
             return jnp.mean(jnp.square(out - yb))
         mu, logvar = out[:, :n_out], _bounded(out[:, n_out:])
-        nll = 0.5 * (jnp.square(yb - mu) * jnp.exp(-logvar) + logvar)
-        return jnp.mean((nll * jax.lax.stop_gradient(jnp.exp(beta * logvar))).sum(-1))
+        return jnp.mean(beta_gaussian_nll(yb, mu, logvar, beta).sum(-1))
 
     @eqx.filter_jit
     def step(m, s, xb, yb):
