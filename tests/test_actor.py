@@ -1,12 +1,21 @@
 """Eq. (3): tail-only objective, 1/(1 + lambda), the multiplier update, safe starts."""
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from case_rl.agents.case.actor import constrained_objective, lagrange_update, pessimistic_return
+from case_rl.agents.case.actor import (
+    behaviour_kl,
+    constrained_objective,
+    gaussian_kl,
+    lagrange_update,
+    pessimistic_return,
+)
 from case_rl.agents.case.config import ActorConfig
 from case_rl.config import ConfigError
+from case_rl.core.policy import init_policy
 from case_rl.data.replay import ReplayBuffer
 
 
@@ -34,6 +43,33 @@ def test_pessimistic_return_is_mean_less_kappa_std_over_members():
     np.testing.assert_allclose(pessimistic_return(returns, 1.5), [[2.0 - 1.5, 5.0]])
     with pytest.raises(ConfigError, match="reward_pessimism must be >= 0"):
         ActorConfig(reward_pessimism=-1.0).validate()
+
+
+def test_gaussian_kl_by_hand():
+    # KL(N(0, 1) || N(1, 2^2)) = log 2 + (1 + 1) / (2 * 4) - 1/2 = 0.44315
+    kl = gaussian_kl(jnp.zeros(1), jnp.zeros(1), jnp.ones(1), jnp.log(2.0) * jnp.ones(1))
+    assert float(kl) == pytest.approx(np.log(2) + 0.25 - 0.5, rel=1e-6)
+    assert float(gaussian_kl(jnp.ones(3), -jnp.ones(3), jnp.ones(3), -jnp.ones(3))) == 0.0
+
+
+def _constant_policy(mu):
+    """A policy whose pre-tanh mean is ``mu`` and whose raw log-std output is 0 on every
+    state (the last layer's weights zeroed): log-std = (min + max) / 2 = -2 at the defaults."""
+    pol = init_policy(jax.random.PRNGKey(0), 3, 2, ActorConfig())
+    bias = jnp.concatenate([jnp.asarray(mu, jnp.float32), jnp.zeros(2)])
+    return eqx.tree_at(lambda m: (m.layers[-1].weight, m.layers[-1].bias), pol,
+                       (jnp.zeros_like(pol.layers[-1].weight), bias))
+
+
+def test_behaviour_kl_by_hand_and_its_config_error():
+    states = jnp.asarray(np.random.default_rng(0).normal(size=(5, 3)), jnp.float32)
+    old, new = _constant_policy([0.0, 0.0]), _constant_policy([0.1, -0.1])
+    # same std e^-2 on both dims: KL = sum 0.1^2 / (2 e^-4) = 0.01 e^4
+    assert float(behaviour_kl(new, old, states, ActorConfig(), None)) == pytest.approx(
+        0.01 * np.exp(4), rel=1e-5)
+    assert float(behaviour_kl(old, old, states, ActorConfig(), None)) == 0.0
+    with pytest.raises(ConfigError, match="trust_region must be >= 0"):
+        ActorConfig(trust_region=-0.5).validate()
 
 
 def test_lagrange_rises_when_cost_exceeds_limit_and_falls_to_zero():

@@ -10,6 +10,7 @@ from conftest import TINY
 from jax._src import dispatch, monitoring
 
 from case_rl.agents.case import CASEConfig
+from case_rl.agents.case.actor import behaviour_kl
 from case_rl.agents.case.agent import CASEAgent
 from case_rl.agents.case.update import actor_step, critic_step, key_chain, update_pairs
 from case_rl.training.trainer import Trainer
@@ -70,6 +71,34 @@ def test_update_pairs_match_the_per_step_loop(k_critic):
     assert moved > 10  # the comparison is between trained parameters, not initial ones
     for k, v in loop_info.items():
         np.testing.assert_allclose(float(info[k]), float(v), rtol=2e-5, atol=2e-6)
+
+
+def test_trust_region_keeps_the_updated_policy_near_the_behaviour_policy():
+    """actor.trust_region alpha: the same pairs with alpha = 100 end nearer (KL) to the
+    policy passed as ``behaviour`` than with alpha = 0, and report that KL."""
+    rng = np.random.default_rng(1)
+    n_up = 6
+    starts = jnp.asarray(rng.normal(size=(n_up, 1, 16, 6)), jnp.float32)
+    start_costs = jnp.zeros((n_up, 1, 16), jnp.float32)
+    safe = jnp.asarray(rng.normal(size=(n_up, 16, 6)), jnp.float32)
+    _, keys = key_chain(jax.random.PRNGKey(5), 2 * n_up)
+    keys = keys.reshape((n_up, 2) + keys.shape[1:])
+    kls = {}
+    for alpha in (0.0, 100.0):
+        agent, cfg = _agent([f"actor.trust_region={alpha}", "actor.learning_rate=0.01"])
+        fused, _, _, info = eqx.filter_jit(update_pairs)(
+            agent.params, agent.opt_states.critics, agent.opt_states.policy, starts,
+            start_costs, safe, keys, cfg, 0.1, behaviour=agent.params.policy)
+        kls[alpha] = float(behaviour_kl(fused.policy, agent.params.policy,
+                                        safe.reshape(-1, 6), cfg.actor, fused.stats))
+        if alpha > 0:  # logged: the last pair's batch, before its step
+            assert float(info["behaviour_kl"]) > 0
+    assert kls[100.0] < 0.5 * kls[0.0], kls
+    agent, cfg = _agent(["actor.trust_region=1"])
+    with pytest.raises(ValueError, match="needs the behaviour policy"):
+        eqx.filter_jit(update_pairs)(agent.params, agent.opt_states.critics,
+                                     agent.opt_states.policy, starts, start_costs, safe,
+                                     keys, cfg, 0.1)
 
 
 def _compiled_after_warm_up(tmp_path, extra=()):

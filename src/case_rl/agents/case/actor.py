@@ -8,7 +8,10 @@ paper writes "+ lam C"; with C a cost to be kept below l the penalty enters with
 minus sign (equivalently C is a negative reward), which is what we implement.
 
 Not in the paper: ``actor.reward_pessimism`` kappa > 0 replaces R by the lower confidence
-bound mean_i R^i - kappa std_i R^i (docs/configuration.md, actor.reward_pessimism).
+bound mean_i R^i - kappa std_i R^i (docs/configuration.md, actor.reward_pessimism);
+``actor.trust_region`` alpha > 0 adds alpha KL(pi_behaviour || pi_theta) on the safe starts,
+pi_behaviour the policy that collected the last episode (as BREMEN's behaviour-regularised
+trust region): each episode's policy stays near the data its model was fitted on.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import jax.numpy as jnp
 
 from case_rl.agents.case.critics import ensemble_values, member_returns
 from case_rl.agents.case.imagination import imagine_ensemble
+from case_rl.core.policy import policy_mean_logstd
 
 
 def constrained_objective(returns, cost_returns, lagrange, tail_start: int):
@@ -40,8 +44,24 @@ def lagrange_update(lagrange, constraint_value, cost_limit: float, lr: float):
     return jnp.maximum(0.0, lagrange + lr * (constraint_value - cost_limit))
 
 
-def actor_loss(policy, others, safe_starts, key, lagrange, cfgs):
-    """Negative eq. (3) (plus an entropy bonus); gradients flow through the model rollout."""
+def gaussian_kl(mu_p, log_std_p, mu_q, log_std_q):
+    """KL(p || q) of diagonal Gaussians, summed over the last axis. On the pre-tanh
+    variables it is the tanh-Gaussians' KL too: tanh is a bijection, KL is invariant."""
+    var_p, var_q = jnp.exp(2 * log_std_p), jnp.exp(2 * log_std_q)
+    return jnp.sum(log_std_q - log_std_p + (var_p + (mu_p - mu_q) ** 2) / (2 * var_q) - 0.5,
+                   axis=-1)
+
+
+def behaviour_kl(policy, behaviour, states, actor_cfg, stats):
+    """Mean over ``states`` of KL(pi_behaviour(.|s) || pi_theta(.|s))."""
+    mu_b, log_std_b = policy_mean_logstd(behaviour, states, actor_cfg, stats)
+    mu, log_std = policy_mean_logstd(policy, states, actor_cfg, stats)
+    return jnp.mean(gaussian_kl(mu_b, log_std_b, mu, log_std))
+
+
+def actor_loss(policy, others, safe_starts, key, lagrange, cfgs, behaviour=None):
+    """Negative eq. (3) (plus an entropy bonus, and alpha KL to ``behaviour`` when
+    actor.trust_region > 0); gradients flow through the model rollout."""
     model, value, safety, stats = others
     model_cfg, critic_cfg, actor_cfg, cost_fn = cfgs  # cost_fn: see imagination.imagine
     traj = imagine_ensemble(policy, model, stats, safe_starts, key, critic_cfg.horizon,
@@ -56,5 +76,11 @@ def actor_loss(policy, others, safe_starts, key, lagrange, cfgs):
         lagrange, actor_cfg.tail_start)
     entropy = -jnp.mean(traj.log_probs)
     loss = -objective - actor_cfg.entropy_coef * entropy
-    return loss, {"objective": objective, "cost_return": cost_tail, "entropy": entropy,
-                  "reward_return": returns.mean(0)[actor_cfg.tail_start:].mean()}
+    info = {"objective": objective, "cost_return": cost_tail, "entropy": entropy,
+            "reward_return": returns.mean(0)[actor_cfg.tail_start:].mean()}
+    if actor_cfg.trust_region > 0:
+        if behaviour is None:  # a KL to the policy itself would be a silent no-op
+            raise ValueError("actor.trust_region > 0 needs the behaviour policy")
+        info["behaviour_kl"] = behaviour_kl(policy, behaviour, safe_starts, actor_cfg, stats)
+        loss = loss + actor_cfg.trust_region * info["behaviour_kl"]
+    return loss, info

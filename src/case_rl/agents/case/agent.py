@@ -340,17 +340,20 @@ class CASEAgent:
         out["time_model"] = time.perf_counter() - t0
 
         t0, info = time.perf_counter(), {}
+        behaviour = self.params.policy  # the policy that collected this episode
         for n_up in update_chunks(cfg.train, buffer.added, new):
-            info = self.run_pairs(buffer, n_up)
+            info = self.run_pairs(buffer, n_up, behaviour=behaviour)
         out.update({k: float(v) for k, v in info.items() if not k.startswith("nonfinite_")})
         out["time_updates"] = time.perf_counter() - t0
         out["lagrange_multiplier"] = float(self.params.lagrange)
         return out
 
-    def run_pairs(self, buffer: ReplayBuffer, n_up: int, safe_starts=None) -> dict:
+    def run_pairs(self, buffer: ReplayBuffer, n_up: int, safe_starts=None,
+                  behaviour=None) -> dict:
         """``n_up`` update pairs in one jitted call, on start states drawn from ``buffer``
         (``safe_starts`` [n_up, batch, obs]: the actor's, instead of drawn); kept only if
-        finite. Returns the last pair's metrics."""
+        finite. ``behaviour``: the trust region's reference policy (default: the current
+        one). Returns the last pair's metrics."""
         cfg, k = self.cfg, self.cfg.critic.steps_per_pair
         # one host->device copy for all updates of the chunk; [n_up * k] rows then
         # [n_up, k]: at k = 1 the same draws as one critic step per pair
@@ -369,7 +372,7 @@ class CASEAgent:
             self.params, self.opt_states.critics, self.opt_states.policy, starts,
             start_costs, jnp.asarray(safe_starts),
             keys.reshape((n_up, k + 1) + keys.shape[1:]), cfg, self.cost_limit, self.cost_fn,
-            realized)
+            realized, behaviour if behaviour is not None else self.params.policy)
         info = jax.device_get(info)
         check_finite(info, float(params.lagrange), n_up, cfg,
                      lambda: data_scale_hint(buffer))

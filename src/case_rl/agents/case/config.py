@@ -198,6 +198,9 @@ class ActorConfig:
     # not in paper: kappa > 0 = the objective's R is mean_i R^i - kappa std_i R^i, a lower
     # confidence bound over the members; 0 = the paper's mean (docs/configuration.md)
     reward_pessimism: float = 0.0
+    # not in paper: alpha > 0 adds alpha x KL(pi_behaviour || pi_theta) on the actor's safe
+    # starts, pi_behaviour the policy that collected the last episode (docs/configuration.md)
+    trust_region: float = 0.0
     grad_clip: float = 100.0  # not in paper
     min_log_std: float = -5.0  # not in paper
     max_log_std: float = 1.0  # not in paper
@@ -227,6 +230,9 @@ class ActorConfig:
         if not self.reward_pessimism >= 0:
             raise ConfigError(f"actor.reward_pessimism must be >= 0 (0 = the paper's mean), "
                               f"got {self.reward_pessimism}")
+        if not self.trust_region >= 0:
+            raise ConfigError(f"actor.trust_region must be >= 0 (0 = no KL term, the paper), "
+                              f"got {self.trust_region}")
         if self.cost_limit is not None and self.cost_limit < 0:
             raise ConfigError("actor.cost_limit must be >= 0 or null")
         if not self.min_log_std < self.max_log_std:

@@ -93,12 +93,13 @@ def critic_step(params: CASEParams, opt_state, starts, start_costs, key, cfg: CA
 
 
 def actor_step(params: CASEParams, opt_state, safe_starts, key, cfg: CASEConfig,
-               cost_limit: float, cost_fn=None):
-    """One policy update on eq. (3) and one SGD step on lambda."""
+               cost_limit: float, cost_fn=None, behaviour=None):
+    """One policy update on eq. (3) and one SGD step on lambda. ``behaviour``: the policy
+    that collected the last episode (read when actor.trust_region > 0)."""
     others = (params.model, params.value, params.safety, params.stats)
     (loss, info), grads = eqx.filter_value_and_grad(actor_loss, has_aux=True)(
         params.policy, others, safe_starts, key, params.lagrange,
-        (cfg.model, cfg.critic, cfg.actor, cost_fn))
+        (cfg.model, cfg.critic, cfg.actor, cost_fn), behaviour)
     opt = _clipped_adam(cfg.actor.learning_rate, cfg.actor.grad_clip)
     updates, opt_state = opt.update(grads, opt_state, eqx.filter(params.policy, eqx.is_array))
     policy = eqx.apply_updates(params.policy, updates)
@@ -121,14 +122,15 @@ def key_chain(key, n: int):
 
 def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs,
                  safe_starts, keys, cfg: CASEConfig, cost_limit: float, cost_fn=None,
-                 realized=None):
+                 realized=None, behaviour=None):
     """All of an episode's ``critic_step``/``actor_step`` pairs in one ``lax.scan``: one
     dispatch instead of two per pair, no host round trip between them. A pair is
     K = ``critic.steps_per_pair`` critic steps, then one actor step. ``starts`` and
     ``start_costs`` ([U, K, ...]), ``safe_starts`` ([U, ...]) and ``keys`` ([U, K + 1, ...]:
     the critic steps', then the actor's) carry the update index first, as does
-    ``realized`` ([U, K, ...] each; None unless critic.safety_anchor > 0). Returns the
-    last pair's metrics, as the per-step loop did."""
+    ``realized`` ([U, K, ...] each; None unless critic.safety_anchor > 0). ``behaviour``:
+    the policy that collected the last episode (actor_step). Returns the last pair's
+    metrics, as the per-step loop did."""
     arrays, static = eqx.partition(params, eqx.is_array)
     k_critic = cfg.critic.steps_per_pair
 
@@ -165,7 +167,7 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
             safety_values)) & jnp.all(jnp.abs(safety_values) < SAFETY_VALUE_BOUND / (
                 1.0 - cfg.critic.safety_gamma))}
         p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[k_critic], cfg,
-                                           cost_limit, cost_fn)
+                                           cost_limit, cost_fn, behaviour)
         # divergence checks, one reduction each, inside the same call (no host round trip)
         # a saturated tanh (|mu| >= SATURATED) has no gradient left: diverged too
         finite["actor"] = all_finite((p.policy, a_info)) & jnp.all(jnp.abs(
