@@ -13,6 +13,7 @@ from case_rl.agents.case import CASEConfig
 from case_rl.agents.case.actor import behaviour_kl
 from case_rl.agents.case.agent import CASEAgent
 from case_rl.agents.case.update import actor_step, critic_step, key_chain, update_pairs
+from case_rl.errors import InputError
 from case_rl.training.trainer import Trainer
 
 SMALL = ["model.ensemble_size=3", "model.hidden_units=32", "critic.hidden_units=32",
@@ -95,7 +96,7 @@ def test_trust_region_keeps_the_updated_policy_near_the_behaviour_policy():
             assert float(info["behaviour_kl"]) > 0
     assert kls[100.0] < 0.5 * kls[0.0], kls
     agent, cfg = _agent(["actor.trust_region=1"])
-    with pytest.raises(ValueError, match="needs the behaviour policy"):
+    with pytest.raises(InputError, match="needs the behaviour policy"):
         eqx.filter_jit(update_pairs)(agent.params, agent.opt_states.critics,
                                      agent.opt_states.policy, starts, start_costs, safe,
                                      keys, cfg, 0.1)

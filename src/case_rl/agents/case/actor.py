@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from case_rl.agents.case.critics import ensemble_values, member_returns
 from case_rl.agents.case.imagination import imagine_ensemble
 from case_rl.core.policy import policy_mean_logstd
+from case_rl.errors import InputError
 
 
 def constrained_objective(returns, cost_returns, lagrange, tail_start: int):
@@ -80,7 +81,8 @@ def actor_loss(policy, others, safe_starts, key, lagrange, cfgs, behaviour=None)
             "reward_return": returns.mean(0)[actor_cfg.tail_start:].mean()}
     if actor_cfg.trust_region > 0:
         if behaviour is None:  # a KL to the policy itself would be a silent no-op
-            raise ValueError("actor.trust_region > 0 needs the behaviour policy")
+            raise InputError("actor.trust_region > 0 needs the behaviour policy (pass behaviour=, "
+                             "the policy that collected the data); with none, use 0")
         info["behaviour_kl"] = behaviour_kl(policy, behaviour, safe_starts, actor_cfg, stats)
         loss = loss + actor_cfg.trust_region * info["behaviour_kl"]
     return loss, info
