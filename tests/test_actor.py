@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from case_rl.agents.case import CASEConfig
 from case_rl.agents.case.actor import (
     behaviour_kl,
     constrained_objective,
@@ -13,6 +14,7 @@ from case_rl.agents.case.actor import (
     lagrange_update,
     pessimistic_return,
 )
+from case_rl.agents.case.agent import CASEAgent
 from case_rl.agents.case.config import ActorConfig
 from case_rl.config import ConfigError
 from case_rl.core.policy import init_policy
@@ -105,3 +107,28 @@ def test_safe_start_sampling_errors_without_safe_states():
                      "next_obs": np.zeros((3, 1))})
     with pytest.raises(RuntimeError, match="no safe state"):
         buf.start_states(1, 4, safe_only=True)
+
+
+@pytest.mark.parametrize("start_states", ["safe", "all"])
+def test_actor_start_states_option_picks_the_pool(start_states):
+    """actor.start_states: "safe" (eq. 3) starts the actor only at safe states, so a buffer
+    with none is an error; "all" also starts it at unsafe ones and updates."""
+    cfg = CASEConfig().with_overrides(["model.ensemble_size=2", "model.hidden_units=16",
+                                       "critic.hidden_units=16", "actor.hidden_units=16",
+                                       "critic.batch_size=4", "actor.batch_size=4",
+                                       f"actor.start_states={start_states}"])
+    agent = CASEAgent(cfg, 1, 1, jax.random.PRNGKey(0), 0.5, 0.1)
+    buf = ReplayBuffer(10, 1, 1, 2, np.random.default_rng(0))
+    buf.add_episode({"obs": np.zeros((3, 1)), "act": np.zeros((3, 1)), "reward": np.zeros(3),
+                     "cost": np.ones(3), "obs_cost": np.ones(3), "terminated": np.zeros(3),
+                     "next_obs": np.zeros((3, 1))})
+    before = agent.params.policy
+    if start_states == "safe":
+        with pytest.raises(RuntimeError, match="no safe state"):
+            agent.run_pairs(buf, 2)
+    else:
+        agent.run_pairs(buf, 2)
+        moved = jax.tree_util.tree_map(lambda a, b: float(jnp.max(jnp.abs(a - b))),
+                                       eqx.filter(agent.params.policy, eqx.is_array),
+                                       eqx.filter(before, eqx.is_array))
+        assert max(jax.tree_util.tree_leaves(moved)) > 0

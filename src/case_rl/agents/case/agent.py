@@ -366,7 +366,8 @@ class CASEAgent:
         realized = tuple(jnp.asarray(a).reshape((n_up, k) + a.shape[1:])
                          for a in drawn[2]) if anchored else None
         if safe_starts is None:
-            safe_starts = buffer.start_states(n_up, cfg.actor.batch_size, safe_only=True)
+            safe_starts = buffer.start_states(n_up, cfg.actor.batch_size,
+                                              safe_only=cfg.actor.start_states == "safe")
         self.key, keys = self._key_chain(self.key, (k + 1) * n_up)
         params, critic_opt, policy_opt, info = self._update_pairs(
             self.params, self.opt_states.critics, self.opt_states.policy, starts,

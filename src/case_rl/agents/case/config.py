@@ -201,6 +201,10 @@ class ActorConfig:
     # not in paper: alpha > 0 adds alpha x KL(pi_behaviour || pi_theta) on the actor's safe
     # starts, pi_behaviour the policy that collected the last episode (docs/configuration.md)
     trust_region: float = 0.0
+    # eq. (3) starts the actor's rollouts at safe real states ("safe", the paper); "all"
+    # (not in paper) also at unsafe ones, so that the policy is trained where it violates
+    # and can learn to leave (docs/configuration.md, actor.start_states)
+    start_states: Literal["safe", "all"] = "safe"
     grad_clip: float = 100.0  # not in paper
     min_log_std: float = -5.0  # not in paper
     max_log_std: float = 1.0  # not in paper
