@@ -36,3 +36,18 @@ def test_every_algorithm_takes_seed_episodes_and_refuses_a_negative_count(algo):
         ).train.random_steps == 60
     with pytest.raises(ConfigError, match="train.random_steps must be >= 0"):
         default_config(algo).with_overrides(["train.random_steps=-1"]).validate()
+
+
+def test_seed_actions_keep_to_their_range_and_a_bad_range_is_refused(tmp_path):
+    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=120", "train.random_steps=60",
+                                              "train.random_action_range=0.25"])
+    tr = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
+    tr.train()
+    act, ep = tr.buffer.view("act"), tr.buffer.episode[:tr.buffer.size]
+    seeded = np.abs(act[ep == ep[0]])
+    # uniform on [-0.25, 0.25]: within it, and spread over it (mean |a| 0.125)
+    assert seeded.max() <= 0.25 and seeded.max() > 0.2, seeded.max()
+    assert 0.09 < seeded.mean() < 0.16, seeded.mean()
+    for bad in ("0", "1.5", "-0.5"):
+        with pytest.raises(ConfigError, match=r"train.random_action_range must lie in \(0, 1\]"):
+            CASEConfig().with_overrides([f"train.random_action_range={bad}"]).validate()

@@ -123,11 +123,20 @@ class TrainConfig:
     # agent's own actions from the first step. The baselines' OmniSafe warm-up is their
     # own train.start_learning_steps, which also holds back their updates.
     random_steps: int = 0
+    # half-width of the seed episodes' uniform actions, in the normalised box: 1 = the
+    # whole box; smaller keeps the seed data's joint speeds down (uniform actions over the
+    # whole box break walker's joint-velocity limit on ~18 % of the steps, half of it on
+    # ~0.2 %; docs/configuration.md, train.random_action_range)
+    random_action_range: float = 1.0
 
     def validate(self) -> None:
         _positive(self, "total_steps", "buffer_capacity", "checkpoint_every")
         if self.random_steps < 0:
             raise ConfigError(f"train.random_steps must be >= 0, got {self.random_steps}")
+        if not 0.0 < self.random_action_range <= 1.0:
+            raise ConfigError(f"train.random_action_range must lie in (0, 1] (the seed "
+                              f"actions' half-width in the normalised box [-1, 1]), got "
+                              f"{self.random_action_range}")
         if self.warmup_episodes < 0:
             raise ConfigError("train.warmup_episodes must be >= 0")
         if not 0 <= self.seed < 2**32:

@@ -171,22 +171,26 @@ def summary(out: Path) -> str:
 
 
 def random_policy(task: str, episodes: int = 5, seed: int = 100,
-                  constant: float | None = None) -> list:
+                  constant: float | None = None, width: float = 1.0) -> list:
     """EpisodeStats of ``episodes`` episodes (starts from ``seed + k``) of a uniform random
-    policy, or, with ``constant``, of holding every action component at +constant in even
-    episodes and -constant in odd ones (which actions a joint-target task's constraint
-    allows). Through the trainer's episode loop and step cap."""
+    policy on [-width, width] (the seed episodes' ``train.random_action_range``), or, with
+    ``constant``, of holding every action component at +constant in even episodes and
+    -constant in odd ones (which actions a joint-target task's constraint allows).
+    Through the trainer's episode loop and step cap."""
     if episodes < 1:
         raise InputError(f"episodes must be >= 1, got {episodes}")
     if constant is not None and not -1.0 <= constant <= 1.0:
         raise InputError(f"constant must be in [-1, 1] (the normalised action box), got "
                          f"{constant}")
+    if not 0.0 < width <= 1.0:
+        raise InputError(f"width must lie in (0, 1] (the half-width in the normalised box), "
+                         f"got {width}")
     env = make(task)
     act_dim = env.action_space.shape[0]
     out = []
     for k in range(episodes):
         c = None if constant is None else (constant if k % 2 == 0 else -constant)
-        policy = UniformPolicy(act_dim, seed + k, c)
+        policy = UniformPolicy(act_dim, seed + k, c, width)
         out.append(run_episode(env, policy, seed + k,
                                max_steps=get_spec(task).episode_steps)[1])
     return out

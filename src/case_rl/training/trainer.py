@@ -55,18 +55,20 @@ def resident_mb() -> float:
 
 
 class UniformPolicy:
-    """Uniform random actions in [-1, 1] (or every component held at ``constant``): the
-    reference a learner's return and violations are read against, and the seed episodes
-    of ``train.random_steps``."""
+    """Uniform random actions in [-width, width] (or every component held at
+    ``constant``): the reference a learner's return and violations are read against, and
+    the seed episodes of ``train.random_steps``."""
 
-    def __init__(self, act_dim: int, seed: int | list[int], constant: float | None = None):
+    def __init__(self, act_dim: int, seed: int | list[int], constant: float | None = None,
+                 width: float = 1.0):
         self.rng, self.act_dim, self.constant = np.random.default_rng(seed), act_dim, constant
+        self.width = width
 
     def begin_episode(self) -> None:
         pass
 
     def act(self, obs, explore=True, use_filter=True):
-        a = (self.rng.uniform(-1, 1, self.act_dim) if self.constant is None
+        a = (self.rng.uniform(-self.width, self.width, self.act_dim) if self.constant is None
              else np.full(self.act_dim, self.constant))
         return a, a, NO_SAFETY
 
@@ -283,7 +285,8 @@ class Trainer:
         # seed episodes (train.random_steps): uniform actions, so that a learned model's
         # first data spans the action box, not only the young policy's small actions
         seeding = self.env_steps < self.cfg.train.random_steps
-        actor = (UniformPolicy(self.act_dim, [self.episode_seed(), 1]) if seeding
+        actor = (UniformPolicy(self.act_dim, [self.episode_seed(), 1],
+                               width=self.cfg.train.random_action_range) if seeding
                  else self.agent)
         transitions, stats = run_episode(self.env, actor, self.episode_seed(),
                                          use_filter=use_filter, max_steps=cap,
