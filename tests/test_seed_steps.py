@@ -51,3 +51,45 @@ def test_seed_actions_keep_to_their_range_and_a_bad_range_is_refused(tmp_path):
     for bad in ("0", "1.5", "-0.5"):
         with pytest.raises(ConfigError, match=r"train.random_action_range must lie in \(0, 1\]"):
             CASEConfig().with_overrides([f"train.random_action_range={bad}"]).validate()
+
+
+def _episode_actions(tr):
+    act, ep = tr.buffer.view("act"), tr.buffer.episode[:tr.buffer.size]
+    order = list(dict.fromkeys(ep.tolist()))  # episodes in the order they were collected
+    return [np.abs(act[ep == e]) for e in order]
+
+
+def test_seeding_ends_after_the_first_seed_episode_over_the_stop_rate(tmp_path):
+    import csv
+    import json
+
+    base = TINY + ["train.random_steps=100000", "train.max_episode_steps=60"]
+    # quad2d's uniform actions violate on most steps: a stop rate of 0 ends seeding
+    # after the first episode, the policy acts from the second on
+    cfg = CASEConfig().with_overrides(base + ["train.total_steps=240",
+                                              "train.random_stop_rate=0"])
+    tr = Trainer(cfg, tmp_path / "stop", show_progress=False, tensorboard=False)
+    tr.train()
+    rows = list(csv.DictReader(open(tmp_path / "stop" / "metrics.csv")))
+    assert float(rows[0]["violation_rate"]) > 0, "the test needs a violating seed episode"
+    acts = _episode_actions(tr)
+    assert len(acts) >= 3, len(acts)
+    assert acts[0].mean() > 0.35, acts[0].mean()  # the seed episode: uniform on the box
+    assert all(a.mean() < 0.3 for a in acts[1:]), [a.mean() for a in acts]
+    state = json.loads((tmp_path / "stop" / "checkpoint" / "state.json").read_text())
+    assert state["seeding_stopped"] is True
+    # a resumed run keeps seeding ended (its env steps are still below random_steps)
+    cfg2 = CASEConfig().with_overrides(base + ["train.total_steps=360",
+                                               "train.random_stop_rate=0"])
+    tr2 = Trainer(cfg2, tmp_path / "stop", show_progress=False, tensorboard=False)
+    tr2.train(resume=True)
+    assert all(a.mean() < 0.3 for a in _episode_actions(tr2)[len(acts):])
+    # a stop rate no seed episode reaches: every episode before random_steps is a seed one
+    cfg = CASEConfig().with_overrides(base + ["train.total_steps=240",
+                                              "train.random_stop_rate=0.999"])
+    tr = Trainer(cfg, tmp_path / "keep", show_progress=False, tensorboard=False)
+    tr.train()
+    assert all(a.mean() > 0.35 for a in _episode_actions(tr)), "all seed episodes"
+    for bad in ("1", "-0.1"):
+        with pytest.raises(ConfigError, match=r"train.random_stop_rate must lie in \[0, 1\)"):
+            CASEConfig().with_overrides([f"train.random_stop_rate={bad}"]).validate()

@@ -128,6 +128,10 @@ class TrainConfig:
     # whole box break walker's joint-velocity limit on ~18 % of the steps, half of it on
     # ~0.2 %; docs/configuration.md, train.random_action_range)
     random_action_range: float = 1.0
+    # seeding ends early after the first seed episode that violates on more than this
+    # share of its steps (a task whose random actions break its constraints, cartpole's
+    # slider: more seeds would only add violations); None = seed to train.random_steps
+    random_stop_rate: float | None = None
 
     def validate(self) -> None:
         _positive(self, "total_steps", "buffer_capacity", "checkpoint_every")
@@ -137,6 +141,10 @@ class TrainConfig:
             raise ConfigError(f"train.random_action_range must lie in (0, 1] (the seed "
                               f"actions' half-width in the normalised box [-1, 1]), got "
                               f"{self.random_action_range}")
+        if self.random_stop_rate is not None and not 0.0 <= self.random_stop_rate < 1.0:
+            raise ConfigError(f"train.random_stop_rate must lie in [0, 1) (a seed "
+                              f"episode's share of violating steps that ends seeding) or be "
+                              f"null (seed to train.random_steps), got {self.random_stop_rate}")
         if self.warmup_episodes < 0:
             raise ConfigError("train.warmup_episodes must be >= 0")
         if not 0 <= self.seed < 2**32:

@@ -47,7 +47,7 @@ def save(trainer) -> Path:
     state = {
         "format": FORMAT, "task": trainer.cfg.train.task, "config": trainer.cfg.to_dict(),
         "episode": trainer.episode, "env_steps": trainer.env_steps,
-        "wall_time": trainer.wall_time,
+        "wall_time": trainer.wall_time, "seeding_stopped": trainer.seeding_stopped,
         "agent_key": np.asarray(jax.random.key_data(agent.key)).tolist()
         if jnp.issubdtype(agent.key.dtype, jax.dtypes.prng_key) else np.asarray(agent.key).tolist(),
         "buffer_rng": trainer.buffer.rng.bit_generator.state,
@@ -174,6 +174,7 @@ def maybe_resume(trainer, may_differ: frozenset[str] = frozenset()) -> bool:
         shutil.copyfile(ckpt / "metrics.csv", tmp)
         os.replace(tmp, trainer.out_dir / "metrics.csv")
     trainer.wall_time = state["wall_time"]
+    trainer.seeding_stopped = state.get("seeding_stopped", False)  # older checkpoints: none
     return True
 
 

@@ -201,6 +201,7 @@ class Trainer:
                                    self.agent.buffer_members,
                                    np.random.default_rng(cfg.train.seed))
         self.episode, self.env_steps, self.wall_time = 0, 0, 0.0
+        self.seeding_stopped = False  # train.random_stop_rate ended the seed episodes
         self.show_progress = show_progress
         self.tensorboard, self.wandb = tensorboard, wandb
 
@@ -284,7 +285,7 @@ class Trainer:
         cap = self.cfg.train.max_episode_steps or self.spec.episode_steps
         # seed episodes (train.random_steps): uniform actions, so that a learned model's
         # first data spans the action box, not only the young policy's small actions
-        seeding = self.env_steps < self.cfg.train.random_steps
+        seeding = not self.seeding_stopped and self.env_steps < self.cfg.train.random_steps
         actor = (UniformPolicy(self.act_dim, [self.episode_seed(), 1],
                                width=self.cfg.train.random_action_range) if seeding
                  else self.agent)
@@ -292,6 +293,9 @@ class Trainer:
                                          use_filter=use_filter, max_steps=cap,
                                          watch_costs=True)
         self.buffer.add_episode(transitions)
+        stop = self.cfg.train.random_stop_rate
+        if seeding and stop is not None and stats.violation_rate > stop:
+            self.seeding_stopped = True
         self.episode += 1
         self.env_steps += stats.episode_length
         lam = self.agent.lagrange_multiplier()
