@@ -93,3 +93,25 @@ def test_seeding_ends_after_the_first_seed_episode_over_the_stop_rate(tmp_path):
     for bad in ("1", "-0.1"):
         with pytest.raises(ConfigError, match=r"train.random_stop_rate must lie in \[0, 1\)"):
             CASEConfig().with_overrides([f"train.random_stop_rate={bad}"]).validate()
+
+
+def test_task_seed_budget_is_tdmpc2s_five_episodes_at_least_1000_steps(tmp_path):
+    train = CASEConfig().with_overrides(["train.random_steps=task"]).validate().train
+    assert train.seed_steps(1000) == 5000 and train.seed_steps(100) == 1000
+    capped = CASEConfig().with_overrides(["train.random_steps=task",
+                                          "train.max_episode_steps=300"]).validate().train
+    assert capped.seed_steps(1000) == 1500  # the episode length as the run caps it
+    assert CASEConfig().with_overrides(["train.random_steps=70"]).train.seed_steps(1000) == 70
+    with pytest.raises(ConfigError, match="accepted: an integer, or 'task'"):
+        CASEConfig().with_overrides(["train.random_steps=all"])
+    # a run with "task" seeds its first 1 000 steps on quad2d (episodes capped at 60 steps
+    # here: max(1000, 300)), then the policy acts
+    cfg = CASEConfig().with_overrides(TINY + ["train.total_steps=1100", "train.random_steps=task",
+                                              "train.max_episode_steps=60"])
+    tr = Trainer(cfg, tmp_path / "run", show_progress=False, tensorboard=False)
+    tr.train()
+    act, ep = tr.buffer.view("act"), tr.buffer.episode[:tr.buffer.size]
+    order = list(dict.fromkeys(ep.tolist()))
+    starts = np.cumsum([0] + [int((ep == e).sum()) for e in order])[:-1]
+    seeded = [np.abs(act[ep == e]).mean() > 0.35 for e in order]
+    assert seeded == [s < 1000 for s in starts], list(zip(starts, seeded))

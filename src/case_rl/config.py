@@ -121,8 +121,9 @@ class TrainConfig:
     # episodes begun before this many env steps act with uniform random actions on the
     # whole box (PETS', MBPO's and TD-MPC2's seed data), whatever the algorithm; 0 = the
     # agent's own actions from the first step. The baselines' OmniSafe warm-up is their
-    # own train.start_learning_steps, which also holds back their updates.
-    random_steps: int = 0
+    # own train.start_learning_steps, which also holds back their updates. "task" =
+    # TD-MPC2's seed budget, max(1 000, 5 episode lengths) (seed_steps, below)
+    random_steps: int | Literal["task"] = 0
     # half-width of the seed episodes' uniform actions, in the normalised box: 1 = the
     # whole box; smaller keeps the seed data's joint speeds down (uniform actions over the
     # whole box break walker's joint-velocity limit on ~18 % of the steps, half of it on
@@ -135,8 +136,9 @@ class TrainConfig:
 
     def validate(self) -> None:
         _positive(self, "total_steps", "buffer_capacity", "checkpoint_every")
-        if self.random_steps < 0:
-            raise ConfigError(f"train.random_steps must be >= 0, got {self.random_steps}")
+        if self.random_steps != "task" and self.random_steps < 0:
+            raise ConfigError(f"train.random_steps must be >= 0 or 'task' (max(1000, 5 "
+                              f"episode lengths)), got {self.random_steps}")
         if not 0.0 < self.random_action_range <= 1.0:
             raise ConfigError(f"train.random_action_range must lie in (0, 1] (the seed "
                               f"actions' half-width in the normalised box [-1, 1]), got "
@@ -152,6 +154,13 @@ class TrainConfig:
         if self.max_episode_steps is not None and self.max_episode_steps <= 0:
             raise ConfigError("train.max_episode_steps must be > 0 or null (the task's "
                               "episode length)")
+
+    def seed_steps(self, episode_steps: int) -> int:
+        """The env steps of seed episodes: ``random_steps``, or for "task" TD-MPC2's
+        max(1 000, 5 x the episode length), the episode length as this run caps it."""
+        if self.random_steps != "task":
+            return self.random_steps
+        return max(1000, 5 * (self.max_episode_steps or episode_steps))
 
 
 class Config:

@@ -285,7 +285,8 @@ class Trainer:
         cap = self.cfg.train.max_episode_steps or self.spec.episode_steps
         # seed episodes (train.random_steps): uniform actions, so that a learned model's
         # first data spans the action box, not only the young policy's small actions
-        seeding = not self.seeding_stopped and self.env_steps < self.cfg.train.random_steps
+        seeding = (not self.seeding_stopped
+                   and self.env_steps < self.cfg.train.seed_steps(self.spec.episode_steps))
         actor = (UniformPolicy(self.act_dim, [self.episode_seed(), 1],
                                width=self.cfg.train.random_action_range) if seeding
                  else self.agent)
