@@ -83,7 +83,8 @@ def test_seeding_ends_after_the_first_seed_episode_over_the_stop_rate(tmp_path):
                                                "train.random_stop_rate=0"])
     tr2 = Trainer(cfg2, tmp_path / "stop", show_progress=False, tensorboard=False)
     tr2.train(resume=True)
-    assert all(a.mean() < 0.3 for a in _episode_actions(tr2)[len(acts):])
+    resumed = _episode_actions(tr2)[len(acts):]
+    assert resumed and all(a.mean() < 0.3 for a in resumed), [a.mean() for a in resumed]
     # a stop rate no seed episode reaches: every episode before random_steps is a seed one
     cfg = CASEConfig().with_overrides(base + ["train.total_steps=240",
                                               "train.random_stop_rate=0.999"])
