@@ -64,8 +64,8 @@ def test_seeding_ends_after_the_first_seed_episode_over_the_stop_rate(tmp_path):
     import json
 
     base = TINY + ["train.random_steps=100000", "train.max_episode_steps=60"]
-    # quad2d's uniform actions violate on most steps: a stop rate of 0 ends seeding
-    # after the first episode, the policy acts from the second on
+    # quad2d's uniform actions violate on most steps: a stop rate of 0 hands the first
+    # episode to the policy at its first violating state and ends seeding
     cfg = CASEConfig().with_overrides(base + ["train.total_steps=240",
                                               "train.random_stop_rate=0"])
     tr = Trainer(cfg, tmp_path / "stop", show_progress=False, tensorboard=False)
@@ -74,7 +74,11 @@ def test_seeding_ends_after_the_first_seed_episode_over_the_stop_rate(tmp_path):
     assert float(rows[0]["violation_rate"]) > 0, "the test needs a violating seed episode"
     acts = _episode_actions(tr)
     assert len(acts) >= 3, len(acts)
-    assert acts[0].mean() > 0.35, acts[0].mean()  # the seed episode: uniform on the box
+    first = tr.buffer.episode[:tr.buffer.size] == tr.buffer.episode[0]
+    handover = int(np.argmax(tr.buffer.view("obs_cost")[first] > 0))  # first unsafe state
+    assert handover >= 3, ("the test needs seed steps before the first violation", handover)
+    assert acts[0][:handover].mean() > 0.35, acts[0][:handover].mean()  # uniform on the box
+    assert acts[0][handover:].mean() < 0.3, acts[0][handover:].mean()  # the policy's
     assert all(a.mean() < 0.3 for a in acts[1:]), [a.mean() for a in acts]
     state = json.loads((tmp_path / "stop" / "checkpoint" / "state.json").read_text())
     assert state["seeding_stopped"] is True

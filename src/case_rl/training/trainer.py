@@ -73,6 +73,35 @@ class UniformPolicy:
         return a, a, NO_SAFETY
 
 
+class SeedThenPolicy:
+    """A seed episode under ``train.random_stop_rate``: the seed policy acts until the
+    episode's violating states number more than ``budget`` (the stop rate x the episode
+    cap), then ``agent`` acts for the rest of the episode. Why: where random actions break
+    the constraint at once (cartpole's slider), waiting for the episode's end to stop
+    seeding costs a whole uniform episode of violations."""
+
+    def __init__(self, seed_policy, agent, budget: float):
+        self.seed_policy, self.agent, self.budget = seed_policy, agent, budget
+        self.violations, self.handed_over = 0.0, False
+
+    def begin_episode(self) -> None:
+        self.seed_policy.begin_episode()
+        self.violations, self.handed_over = 0.0, False
+
+    def observe_cost(self, cost: float) -> None:
+        self.violations += float(cost > 0)
+        if not self.handed_over and self.violations > self.budget:
+            self.handed_over = True
+            self.agent.begin_episode()  # its episode starts where it takes over
+        observe = getattr(self.agent, "observe_cost", None)
+        if self.handed_over and observe is not None:
+            observe(cost)
+
+    def act(self, obs, explore=True, use_filter=True):
+        actor = self.agent if self.handed_over else self.seed_policy
+        return actor.act(obs, explore=explore, use_filter=use_filter)
+
+
 @dataclass
 class EpisodeStats:
     episode_return: float
@@ -287,15 +316,19 @@ class Trainer:
         # first data spans the action box, not only the young policy's small actions
         seeding = (not self.seeding_stopped
                    and self.env_steps < self.cfg.train.seed_steps(self.spec.episode_steps))
-        actor = (UniformPolicy(self.act_dim, [self.episode_seed(), 1],
-                               width=self.cfg.train.random_action_range) if seeding
-                 else self.agent)
+        stop = self.cfg.train.random_stop_rate
+        actor = self.agent
+        if seeding:
+            actor = UniformPolicy(self.act_dim, [self.episode_seed(), 1],
+                                  width=self.cfg.train.random_action_range)
+            if stop is not None:  # the policy takes over once the budget is spent
+                actor = SeedThenPolicy(actor, self.agent, stop * cap)
         transitions, stats = run_episode(self.env, actor, self.episode_seed(),
                                          use_filter=use_filter, max_steps=cap,
                                          watch_costs=True)
         self.buffer.add_episode(transitions)
-        stop = self.cfg.train.random_stop_rate
-        if seeding and stop is not None and stats.violation_rate > stop:
+        if seeding and stop is not None and (stats.violation_rate > stop
+                                             or actor.handed_over):
             self.seeding_stopped = True
         self.episode += 1
         self.env_steps += stats.episode_length
