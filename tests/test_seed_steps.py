@@ -120,3 +120,33 @@ def test_task_seed_budget_is_tdmpc2s_five_episodes_at_least_1000_steps(tmp_path)
     starts = np.cumsum([0] + [int((ep == e).sum()) for e in order])[:-1]
     seeded = [np.abs(act[ep == e]).mean() > 0.35 for e in order]
     assert seeded == [s < 1000 for s in starts], list(zip(starts, seeded))
+
+
+def test_the_handoff_counts_violating_states_and_a_nan_cost_as_one():
+    from case_rl.training.trainer import SeedThenPolicy, UniformPolicy
+
+    class Agent:  # records what it was asked
+        def __init__(self):
+            self.begun, self.seen = 0, []
+
+        def begin_episode(self):
+            self.begun += 1
+
+        def observe_cost(self, cost):
+            self.seen.append(cost)
+
+        def act(self, obs, explore=True, use_filter=True):
+            return np.zeros(2), np.zeros(2), None
+
+    agent = Agent()
+    seed = SeedThenPolicy(UniformPolicy(2, 0), agent, budget=1.0)
+    seed.begin_episode()
+    for cost in (0.0, 1.0, 0.0):  # one violating state: within the budget of 1
+        seed.observe_cost(cost)
+        assert np.abs(seed.act(None)[0]).max() > 0  # still uniform
+    assert not seed.handed_over and agent.begun == 0 and agent.seen == []
+    seed.observe_cost(float("nan"))  # the second counts, though it compares False with 0
+    assert seed.handed_over and agent.begun == 1 and len(agent.seen) == 1
+    assert np.all(seed.act(None)[0] == 0)  # the agent acts from here
+    seed.begin_episode()  # a new seed episode starts uniform again
+    assert not seed.handed_over

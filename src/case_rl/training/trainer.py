@@ -89,7 +89,7 @@ class SeedThenPolicy:
         self.violations, self.handed_over = 0.0, False
 
     def observe_cost(self, cost: float) -> None:
-        self.violations += float(cost > 0)
+        self.violations += float(not cost <= 0)  # a NaN cost counts as a violation
         if not self.handed_over and self.violations > self.budget:
             self.handed_over = True
             self.agent.begin_episode()  # its episode starts where it takes over
