@@ -15,6 +15,7 @@ from case_rl.agents.case.arming import (
     evidence_arms,
     evidence_disarms,
     intervention_failures,
+    outcome_disarms,
     realized_safety_values,
     realized_unsafe,
     trigger_calibration,
@@ -240,6 +241,59 @@ def test_a_filter_that_rescues_late_stays_armed_though_its_interventions_fail():
     assert out["trigger_false_alarm_rate"] == 0.0
     assert out["filter_failure_rate"] == pytest.approx(12 / 40)
     assert agent.armed
+
+
+def test_outcome_disarms_by_hand():
+    acted = [1] * 40
+    # 12 of 40 states violating (0.3) against the policy's 0.25: worse, disarmed
+    costs = [0] * 28 + [1] * 12
+    assert outcome_disarms(costs, acted, 0.25)
+    assert not outcome_disarms(costs, acted, 0.3)  # the same share: not worse
+    # too few violating states or interventions (a late rescue), or no policy episode
+    # measured yet: no evidence
+    few = [0] * (40 - MIN_STATES + 1) + [1] * (MIN_STATES - 1)
+    assert not outcome_disarms(few, acted, 0.0)
+    assert not outcome_disarms(costs, [1] * (MIN_STATES - 1) + [0] * 31, 0.0)
+    assert not outcome_disarms(costs, acted, float("nan"))
+
+
+def _unsafe_policy_episode(n=40):
+    # the policy alone, I = 1 on every state: no safe state, 40 unsafe ones
+    ep = _safe_episode(n)
+    ones = np.ones(n, np.float32)
+    return {**ep, "obs_cost": ones, "cost": ones}
+
+
+def test_a_filter_worse_than_the_policy_disarms_and_unsafe_only_evidence_no_longer_arms():
+    # V = 2: the trigger fires everywhere. A policy episode violating on half its states
+    # (20 of 40), then the filter's episode violating on all 40: disarmed
+    agent = _armed_agent(critic_bias=2.0, extra=["filter.outcome_disarm=true"])
+    agent.policy_share = 0.5
+    out = agent.check_trigger(_failed_episode())
+    assert out["filter_armed"] == 0.0 and agent.outcome_failed
+    # an episode unsafe everywhere, that armed the filter before, no longer does
+    agent.begin_episode()
+    assert agent.check_trigger(_unsafe_policy_episode())["filter_armed"] == 0.0
+    assert agent.policy_share == 1.0
+    # a trigger measured on safe states still arms it
+    _set_critic(agent, 0.0)
+    agent.begin_episode()
+    assert agent.check_trigger(_safe_episode())["filter_armed"] == 1.0
+    # the state travels in the checkpoint
+    fresh = _agent(critic_bias=0.0, extra=["filter.outcome_disarm=true"])
+    fresh.restore_checkpoint_state(agent.checkpoint_state())
+    assert fresh.outcome_failed and fresh.policy_share == 0.0
+
+
+def test_without_outcome_disarm_a_filter_worse_than_the_policy_stays_armed():
+    agent = _armed_agent(critic_bias=2.0)
+    agent.policy_share = 0.5
+    agent.check_trigger(_failed_episode())
+    assert agent.armed and not agent.outcome_failed
+    # and the policy's unsafe-everywhere episode arms it (the rule of notes section 36)
+    fresh = _agent(critic_bias=2.0)
+    fresh.episodes_checked = 5
+    assert fresh.check_trigger(_unsafe_policy_episode())["filter_armed"] == 1.0
 
 
 def test_arming_by_episodes_ignores_the_evidence():

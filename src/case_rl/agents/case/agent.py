@@ -18,6 +18,7 @@ from case_rl.agents.case.arming import (
     evidence_arms,
     evidence_disarms,
     intervention_failures,
+    outcome_disarms,
     trigger_calibration,
 )
 from case_rl.agents.case.config import CASEConfig
@@ -189,6 +190,9 @@ class CASEAgent:
         # filter.arming=evidence: whether the trigger has passed its check (arming.py), and
         # how many episodes were checked; both travel in the checkpoint
         self.armed, self.episodes_checked = False, 0
+        # filter.outcome_disarm: the policy's violation share on its last episode alone,
+        # and whether an armed filter has done worse than it
+        self.policy_share, self.outcome_failed = float("nan"), False
         self.begin_episode()
 
     def _next_key(self):
@@ -204,12 +208,15 @@ class CASEAgent:
         return warm and (self.cfg.filter.arming == "episodes" or self.armed)
 
     def checkpoint_state(self) -> dict:
-        return {"armed": self.armed, "episodes_checked": self.episodes_checked}
+        return {"armed": self.armed, "episodes_checked": self.episodes_checked,
+                "policy_share": self.policy_share, "outcome_failed": self.outcome_failed}
 
     def restore_checkpoint_state(self, state: dict) -> None:
         # a checkpoint written before arming was checked holds nothing: not armed
         self.armed = bool(state.get("armed", False))
         self.episodes_checked = int(state.get("episodes_checked", 0))
+        self.policy_share = float(state.get("policy_share", float("nan")))
+        self.outcome_failed = bool(state.get("outcome_failed", False))
 
     def begin_episode(self) -> None:
         # a decision carries no state from one step to the next; what the episode's
@@ -302,11 +309,16 @@ class CASEAgent:
             if self._armed_at_start:  # the filter explored it: judged by its interventions
                 self.armed = self.armed and not (fc.disarm and evidence_disarms(
                     cal.false_alarm_rate, failures, fc.evidence_tolerance))
+                if fc.outcome_disarm and self.armed and outcome_disarms(
+                        costs[:n], acted, self.policy_share):
+                    self.armed, self.outcome_failed = False, True
             else:  # the policy explored it alone: a test of the trigger
+                self.policy_share = float(np.mean(np.asarray(costs[:n]) > 0)) if n else 0.0
                 self.armed = (self.episodes_checked >= fc.warmup_episodes
                               and evidence_arms(cal, fc.evidence_tolerance,
                                                 fc.evidence_precision,
-                                                fc.evidence_discrimination))
+                                                fc.evidence_discrimination,
+                                                not self.outcome_failed))
         return {"trigger_false_alarm_rate": cal.false_alarm_rate,
                 "trigger_miss_rate": cal.miss_rate, "trigger_precision": cal.precision,
                 "filter_failure_rate": failures,

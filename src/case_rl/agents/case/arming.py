@@ -121,19 +121,22 @@ def trigger_calibration(triggered, state_costs, gamma: float, eps_safe: float,
 
 
 def evidence_arms(calibration: TriggerCalibration, tolerance: float,
-                  precision: float, discrimination: float | None = None) -> bool:
+                  precision: float, discrimination: float | None = None,
+                  unsafe_only_arms: bool = True) -> bool:
     """Arm on a measured false-alarm rate, a trigger that is not blind to the episode's
     unsafe states, and false alarms within the bound or alarms mostly right (the module's
     docstring). An episode with too few safe states arms only on enough unsafe states
-    that the trigger saw (nothing sound left for it to take over); too few of either is
-    no evidence. With ``discrimination``, a trigger whose hit rate exceeds its
-    false-alarm rate by that much also arms (both measured)."""
+    that the trigger saw (nothing sound left for it to take over), and not at all with
+    ``unsafe_only_arms`` False (after that evidence once armed a filter that did worse
+    than the policy, :func:`outcome_disarms`); too few of either is no evidence. With
+    ``discrimination``, a trigger whose hit rate exceeds its false-alarm rate by that
+    much also arms (both measured)."""
     cal = calibration
     seen = cal.unsafe_states >= MIN_STATES
     if seen and cal.miss_rate > 1.0 - tolerance:
         return False  # blind: quiet where it should have fired
     if cal.safe_states < MIN_STATES:
-        return seen
+        return seen and unsafe_only_arms
     if cal.false_alarm_rate <= tolerance or cal.precision >= precision:
         return True
     return bool(discrimination is not None and seen
@@ -156,3 +159,19 @@ def evidence_disarms(false_alarm_rate: float, failure_rate: float, tolerance: fl
     """Disarm a filter that takes over: measured false-alarm and failure rates both above
     the bound (nan, too few safe states or interventions: no evidence, stays armed)."""
     return bool(false_alarm_rate > tolerance and failure_rate > tolerance)  # nan -> False
+
+
+def outcome_disarms(state_costs, acted, policy_share: float) -> bool:
+    """``filter.outcome_disarm``: an armed filter whose episode violated on a larger share
+    of its states than the last episode the policy explored alone (``policy_share``), with
+    at least MIN_STATES interventions and MIN_STATES violating states, did worse than the
+    policy it replaced. Why: where every state is realized unsafe the arming check has no
+    false alarm to measure, and a young critic's plans then crash what the policy alone
+    keeps flying (quad2d-stab seed 0: 118 of 127 states violating under the filter, 43 of
+    1 234 for the policy alone, same parameters; docs/notes/defaults-across-tasks.md,
+    section 49). Too few interventions or violations (a late rescue): no evidence."""
+    costs, acted = np.asarray(state_costs, np.float64), np.asarray(acted, bool)
+    violating = int((costs > 0).sum())
+    if acted.sum() < MIN_STATES or violating < MIN_STATES or not np.isfinite(policy_share):
+        return False
+    return bool(violating / len(costs) > policy_share)
