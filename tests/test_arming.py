@@ -247,14 +247,16 @@ def test_outcome_disarms_by_hand():
     acted = [1] * 40
     # 12 of 40 states violating (0.3) against the policy's 0.25: worse, disarmed
     costs = [0] * 28 + [1] * 12
-    assert outcome_disarms(costs, acted, 0.25)
-    assert not outcome_disarms(costs, acted, 0.3)  # the same share: not worse
+    assert outcome_disarms(costs, acted, [0.25])
+    assert not outcome_disarms(costs, acted, [0.3])  # the same share: not worse
+    # worse than the policy's last episode but not than the one before: not disarmed
+    assert not outcome_disarms(costs, acted, [0.5, 0.25])
     # too few violating states or interventions (a late rescue), or no policy episode
     # measured yet: no evidence
     few = [0] * (40 - MIN_STATES + 1) + [1] * (MIN_STATES - 1)
-    assert not outcome_disarms(few, acted, 0.0)
-    assert not outcome_disarms(costs, [1] * (MIN_STATES - 1) + [0] * 31, 0.0)
-    assert not outcome_disarms(costs, acted, float("nan"))
+    assert not outcome_disarms(few, acted, [0.0])
+    assert not outcome_disarms(costs, [1] * (MIN_STATES - 1) + [0] * 31, [0.0])
+    assert not outcome_disarms(costs, acted, [])
 
 
 def _unsafe_policy_episode(n=40):
@@ -268,13 +270,13 @@ def test_a_filter_worse_than_the_policy_disarms_and_unsafe_only_evidence_no_long
     # V = 2: the trigger fires everywhere. A policy episode violating on half its states
     # (20 of 40), then the filter's episode violating on all 40: disarmed
     agent = _armed_agent(critic_bias=2.0, extra=["filter.outcome_disarm=true"])
-    agent.policy_share = 0.5
+    agent.policy_shares = [0.5]
     out = agent.check_trigger(_failed_episode())
     assert out["filter_armed"] == 0.0 and agent.outcome_failed
     # an episode unsafe everywhere, that armed the filter before, no longer does
     agent.begin_episode()
     assert agent.check_trigger(_unsafe_policy_episode())["filter_armed"] == 0.0
-    assert agent.policy_share == 1.0
+    assert agent.policy_shares == [0.5, 1.0]
     # a trigger measured on safe states still arms it
     _set_critic(agent, 0.0)
     agent.begin_episode()
@@ -282,12 +284,12 @@ def test_a_filter_worse_than_the_policy_disarms_and_unsafe_only_evidence_no_long
     # the state travels in the checkpoint
     fresh = _agent(critic_bias=0.0, extra=["filter.outcome_disarm=true"])
     fresh.restore_checkpoint_state(agent.checkpoint_state())
-    assert fresh.outcome_failed and fresh.policy_share == 0.0
+    assert fresh.outcome_failed and fresh.policy_shares == [1.0, 0.0]
 
 
 def test_without_outcome_disarm_a_filter_worse_than_the_policy_stays_armed():
     agent = _armed_agent(critic_bias=2.0)
-    agent.policy_share = 0.5
+    agent.policy_shares = [0.5]
     agent.check_trigger(_failed_episode())
     assert agent.armed and not agent.outcome_failed
     # and the policy's unsafe-everywhere episode arms it (the rule of notes section 36)

@@ -15,6 +15,7 @@ import numpy as np
 
 from case_rl.agents.base import check_observation
 from case_rl.agents.case.arming import (
+    POLICY_EPISODES,
     evidence_arms,
     evidence_disarms,
     intervention_failures,
@@ -190,9 +191,9 @@ class CASEAgent:
         # filter.arming=evidence: whether the trigger has passed its check (arming.py), and
         # how many episodes were checked; both travel in the checkpoint
         self.armed, self.episodes_checked = False, 0
-        # filter.outcome_disarm: the policy's violation share on its last episode alone,
-        # and whether an armed filter has done worse than it
-        self.policy_share, self.outcome_failed = float("nan"), False
+        # filter.outcome_disarm: the policy's violation shares on its last episodes alone
+        # (arming.POLICY_EPISODES), and whether an armed filter has done worse than them
+        self.policy_shares, self.outcome_failed = [], False
         self.begin_episode()
 
     def _next_key(self):
@@ -209,13 +210,13 @@ class CASEAgent:
 
     def checkpoint_state(self) -> dict:
         return {"armed": self.armed, "episodes_checked": self.episodes_checked,
-                "policy_share": self.policy_share, "outcome_failed": self.outcome_failed}
+                "policy_shares": self.policy_shares, "outcome_failed": self.outcome_failed}
 
     def restore_checkpoint_state(self, state: dict) -> None:
         # a checkpoint written before arming was checked holds nothing: not armed
         self.armed = bool(state.get("armed", False))
         self.episodes_checked = int(state.get("episodes_checked", 0))
-        self.policy_share = float(state.get("policy_share", float("nan")))
+        self.policy_shares = [float(x) for x in state.get("policy_shares", [])]
         self.outcome_failed = bool(state.get("outcome_failed", False))
 
     def begin_episode(self) -> None:
@@ -310,10 +311,11 @@ class CASEAgent:
                 self.armed = self.armed and not (fc.disarm and evidence_disarms(
                     cal.false_alarm_rate, failures, fc.evidence_tolerance))
                 if fc.outcome_disarm and self.armed and outcome_disarms(
-                        costs[:n], acted, self.policy_share):
+                        costs[:n], acted, self.policy_shares):
                     self.armed, self.outcome_failed = False, True
             else:  # the policy explored it alone: a test of the trigger
-                self.policy_share = float(np.mean(np.asarray(costs[:n]) > 0)) if n else 0.0
+                share = float(np.mean(np.asarray(costs[:n]) > 0)) if n else 0.0
+                self.policy_shares = [*self.policy_shares, share][-POLICY_EPISODES:]
                 self.armed = (self.episodes_checked >= fc.warmup_episodes
                               and evidence_arms(cal, fc.evidence_tolerance,
                                                 fc.evidence_precision,

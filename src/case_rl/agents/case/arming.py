@@ -79,6 +79,10 @@ import numpy as np
 # fewer realized-safe (unsafe) states or interventions than this do not measure a
 # false-alarm (miss, failure) rate
 MIN_STATES = 10
+# filter.outcome_disarm compares a filtered episode with the worst of the policy's last
+# this many episodes alone: one is a noisy baseline (rwrl-cartpole seed 1 alone: 91 %
+# of episode 3's states violating, 50 % of episode 4's; notes section 49)
+POLICY_EPISODES = 2
 
 
 class TriggerCalibration(NamedTuple):
@@ -161,17 +165,18 @@ def evidence_disarms(false_alarm_rate: float, failure_rate: float, tolerance: fl
     return bool(false_alarm_rate > tolerance and failure_rate > tolerance)  # nan -> False
 
 
-def outcome_disarms(state_costs, acted, policy_share: float) -> bool:
+def outcome_disarms(state_costs, acted, policy_shares) -> bool:
     """``filter.outcome_disarm``: an armed filter whose episode violated on a larger share
-    of its states than the last episode the policy explored alone (``policy_share``), with
-    at least MIN_STATES interventions and MIN_STATES violating states, did worse than the
-    policy it replaced. Why: where every state is realized unsafe the arming check has no
-    false alarm to measure, and a young critic's plans then crash what the policy alone
-    keeps flying (quad2d-stab seed 0: 118 of 127 states violating under the filter, 43 of
-    1 234 for the policy alone, same parameters; docs/notes/defaults-across-tasks.md,
-    section 49). Too few interventions or violations (a late rescue): no evidence."""
+    of its states than each of the policy's last POLICY_EPISODES episodes alone
+    (``policy_shares``), with at least MIN_STATES interventions and MIN_STATES violating
+    states, did worse than the policy it replaced. Why: where every state is realized
+    unsafe the arming check has no false alarm to measure, and a young critic's plans then
+    crash what the policy alone keeps flying (quad2d-stab seed 0: 93 % of the states
+    violating under the filter, 3.5 % for the policy alone, same parameters;
+    docs/notes/defaults-across-tasks.md, section 49). Too few interventions or violations
+    (a late rescue), or no policy episode yet: no evidence."""
     costs, acted = np.asarray(state_costs, np.float64), np.asarray(acted, bool)
     violating = int((costs > 0).sum())
-    if acted.sum() < MIN_STATES or violating < MIN_STATES or not np.isfinite(policy_share):
+    if acted.sum() < MIN_STATES or violating < MIN_STATES or len(policy_shares) == 0:
         return False
-    return bool(violating / len(costs) > policy_share)
+    return bool(violating / len(costs) > max(policy_shares))

@@ -64,9 +64,9 @@ class FilterConfig:
     # safe states and more than that share of its interventions failed (arming.py)
     disarm: bool = False
     # not in paper, off: with arming=evidence, disarm the filter after an episode it
-    # explored that violated on a larger share of its states than the policy's last
-    # episode alone; from then on an episode with too few safe states no longer arms it
-    # (arming.outcome_disarms)
+    # explored that violated on a larger share of its states than each of the policy's
+    # last two episodes alone; from then on an episode with too few safe states no longer
+    # arms it (arming.outcome_disarms)
     outcome_disarm: bool = False
     # not in paper, off: the filter (eqs. 4-5) reads each safety-critic member's value
     # clipped to its range [0, 1 / (1 - safety_gamma)], where a discounted sum of {0, 1}
