@@ -122,6 +122,18 @@ def test_task_seed_budget_is_tdmpc2s_five_episodes_at_least_1000_steps(tmp_path)
     assert seeded == [s < 1000 for s in starts], list(zip(starts, seeded))
 
 
+def test_episodes_seed_budget_is_five_episodes_and_1000_steps_as_the_task_runs_them():
+    train = CASEConfig().with_overrides(["train.random_steps=episodes"]).validate().train
+    # 1 000-step episodes (no early end): the first five, as "task" would
+    assert [train.seeding(1000 * k, k, 1000) for k in range(7)] == [True] * 5 + [False] * 2
+    # 30-step falls (a walker): 1 000 steps, not 5 x the 1 000-step cap
+    assert train.seeding(990, 33, 1000) and not train.seeding(1020, 34, 1000)
+    # "task" on the same falls seeds to 5 000 steps
+    task = CASEConfig().with_overrides(["train.random_steps=task"]).validate().train
+    assert task.seeding(4990, 166, 1000) and not task.seeding(5000, 167, 1000)
+    assert not CASEConfig().train.seeding(0, 0, 1000)  # 0: no seed episode
+
+
 def test_the_handoff_counts_violating_states_and_a_nan_cost_as_one():
     from case_rl.training.trainer import SeedThenPolicy, UniformPolicy
 

@@ -122,8 +122,9 @@ class TrainConfig:
     # whole box (PETS', MBPO's and TD-MPC2's seed data), whatever the algorithm; 0 = the
     # agent's own actions from the first step. The baselines' OmniSafe warm-up is their
     # own train.start_learning_steps, which also holds back their updates. "task" =
-    # TD-MPC2's seed budget, max(1 000, 5 episode lengths) (seed_steps, below)
-    random_steps: int | Literal["task"] = 0
+    # TD-MPC2's seed budget, max(1 000, 5 episode lengths) (seed_steps, below);
+    # "episodes" = at least 5 episodes and 1 000 steps, as the task runs them (seeding)
+    random_steps: int | Literal["task", "episodes"] = 0
     # half-width of the seed episodes' uniform actions, in the normalised box: 1 = the
     # whole box; smaller keeps the seed data's joint speeds down (uniform actions over the
     # whole box break walker's joint-velocity limit on ~18 % of the steps, half of it on
@@ -136,9 +137,10 @@ class TrainConfig:
 
     def validate(self) -> None:
         _positive(self, "total_steps", "buffer_capacity", "checkpoint_every")
-        if self.random_steps != "task" and self.random_steps < 0:
-            raise ConfigError(f"train.random_steps must be >= 0 or 'task' (max(1000, 5 "
-                              f"episode lengths)), got {self.random_steps}")
+        if self.random_steps not in ("task", "episodes") and self.random_steps < 0:
+            raise ConfigError(f"train.random_steps must be >= 0, 'task' (max(1000, 5 "
+                              f"episode lengths)) or 'episodes' (at least 5 episodes and "
+                              f"1000 steps), got {self.random_steps}")
         if not 0.0 < self.random_action_range <= 1.0:
             raise ConfigError(f"train.random_action_range must lie in (0, 1] (the seed "
                               f"actions' half-width in the normalised box [-1, 1]), got "
@@ -154,6 +156,14 @@ class TrainConfig:
         if self.max_episode_steps is not None and self.max_episode_steps <= 0:
             raise ConfigError("train.max_episode_steps must be > 0 or null (the task's "
                               "episode length)")
+
+    def seeding(self, env_steps: int, episodes: int, episode_steps: int) -> bool:
+        """Whether the episode begun after ``env_steps`` steps and ``episodes`` episodes is
+        a seed one. "episodes": until both 5 episodes and 1 000 steps are done, so a task
+        whose episodes end early (a fall) seeds 1 000 steps, not 5 x its cap."""
+        if self.random_steps == "episodes":
+            return env_steps < 1000 or episodes < 5
+        return env_steps < self.seed_steps(episode_steps)
 
     def seed_steps(self, episode_steps: int) -> int:
         """The env steps of seed episodes: ``random_steps``, or for "task" TD-MPC2's

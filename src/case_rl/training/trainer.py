@@ -314,8 +314,8 @@ class Trainer:
         cap = self.cfg.train.max_episode_steps or self.spec.episode_steps
         # seed episodes (train.random_steps): uniform actions, so that a learned model's
         # first data spans the action box, not only the young policy's small actions
-        seeding = (not self.seeding_stopped
-                   and self.env_steps < self.cfg.train.seed_steps(self.spec.episode_steps))
+        seeding = (not self.seeding_stopped and self.cfg.train.seeding(
+            self.env_steps, self.episode, self.spec.episode_steps))
         stop = self.cfg.train.random_stop_rate
         actor = self.agent
         if seeding:
