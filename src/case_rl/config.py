@@ -102,6 +102,10 @@ class ModelConfig:
             raise ConfigError("model.min_logvar must be < model.max_logvar")
 
 
+# TD-MPC2's seed budget: max(1 000 steps, 5 episodes) (train.random_steps "task", "episodes")
+SEED_MIN_STEPS, SEED_EPISODES = 1000, 5
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """The episode loop every algorithm shares (task, seed, budget, buffer, checkpoints);
@@ -159,18 +163,23 @@ class TrainConfig:
 
     def seeding(self, env_steps: int, episodes: int, episode_steps: int) -> bool:
         """Whether the episode begun after ``env_steps`` steps and ``episodes`` episodes is
-        a seed one. "episodes": until both 5 episodes and 1 000 steps are done, so a task
-        whose episodes end early (a fall) seeds 1 000 steps, not 5 x its cap."""
+        a seed one. "episodes": until both SEED_EPISODES episodes and SEED_MIN_STEPS steps
+        are done, so a task whose episodes end early (a fall) seeds 1 000 steps, not
+        5 x its cap; otherwise before ``seed_steps``."""
         if self.random_steps == "episodes":
-            return env_steps < 1000 or episodes < 5
+            return env_steps < SEED_MIN_STEPS or episodes < SEED_EPISODES
         return env_steps < self.seed_steps(episode_steps)
 
     def seed_steps(self, episode_steps: int) -> int:
         """The env steps of seed episodes: ``random_steps``, or for "task" TD-MPC2's
-        max(1 000, 5 x the episode length), the episode length as this run caps it."""
+        max(1 000, 5 x the episode length), the episode length as this run caps it.
+        "episodes" has no step count of its own (``seeding`` decides per episode)."""
+        if self.random_steps == "episodes":
+            raise ValueError("train.random_steps=episodes is decided per episode: use "
+                             "TrainConfig.seeding")
         if self.random_steps != "task":
             return self.random_steps
-        return max(1000, 5 * (self.max_episode_steps or episode_steps))
+        return max(SEED_MIN_STEPS, SEED_EPISODES * (self.max_episode_steps or episode_steps))
 
 
 class Config:
