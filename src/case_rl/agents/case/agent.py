@@ -21,6 +21,7 @@ from case_rl.agents.case.arming import (
     intervention_failures,
     outcome_disarms,
     trigger_calibration,
+    violation_share,
 )
 from case_rl.agents.case.config import CASEConfig
 from case_rl.agents.case.critics import (
@@ -314,8 +315,8 @@ class CASEAgent:
                         costs[:n], acted, self.policy_shares):
                     self.armed, self.outcome_failed = False, True
             else:  # the policy explored it alone: a test of the trigger
-                share = float(np.mean(np.asarray(costs[:n]) > 0)) if n else 0.0
-                self.policy_shares = [*self.policy_shares, share][-POLICY_EPISODES:]
+                self.policy_shares = [*self.policy_shares,
+                                      violation_share(costs[:n])][-POLICY_EPISODES:]
                 self.armed = (self.episodes_checked >= fc.warmup_episodes
                               and evidence_arms(cal, fc.evidence_tolerance,
                                                 fc.evidence_precision,

@@ -165,6 +165,12 @@ def evidence_disarms(false_alarm_rate: float, failure_rate: float, tolerance: fl
     return bool(false_alarm_rate > tolerance and failure_rate > tolerance)  # nan -> False
 
 
+def violation_share(state_costs) -> float:
+    """The share of an episode's states that violate (0 for an empty episode)."""
+    costs = np.asarray(state_costs, np.float64)
+    return float((costs > 0).mean()) if costs.size else 0.0
+
+
 def outcome_disarms(state_costs, acted, policy_shares) -> bool:
     """``filter.outcome_disarm``: an armed filter whose episode violated on a larger share
     of its states than each of the policy's last POLICY_EPISODES episodes alone
@@ -176,7 +182,6 @@ def outcome_disarms(state_costs, acted, policy_shares) -> bool:
     docs/notes/defaults-across-tasks.md, section 49). Too few interventions or violations
     (a late rescue), or no policy episode yet: no evidence."""
     costs, acted = np.asarray(state_costs, np.float64), np.asarray(acted, bool)
-    violating = int((costs > 0).sum())
-    if acted.sum() < MIN_STATES or violating < MIN_STATES or len(policy_shares) == 0:
+    if acted.sum() < MIN_STATES or (costs > 0).sum() < MIN_STATES or not policy_shares:
         return False
-    return bool(violating / len(costs) > max(policy_shares))
+    return violation_share(costs) > max(policy_shares)
