@@ -20,6 +20,7 @@ from case_rl.agents.case.arming import (
     evidence_disarms,
     intervention_failures,
     outcome_disarms,
+    padded_episode,
     trigger_calibration,
     violation_share,
 )
@@ -116,17 +117,6 @@ def triggers_on_states(params: CASEParams, obs, policy_act, weights, cfg: CASECo
         return reaches_threshold(aggregated.max(), eps_safe)
 
     return jax.vmap(one)(obs, policy_act) & (weights > 0)
-
-
-def padded_episode(transitions: dict, keys) -> tuple[list[np.ndarray], np.ndarray]:
-    """The episode's ``keys`` padded with zero rows to a multiple of 256, and the weights
-    (1 on real rows): one compiled shape for every episode of up to 256 steps (1 024 for
-    the 1 000-step tasks), however early an episode ends."""
-    n = len(transitions[keys[0]])
-    size = 256 * -(-n // 256)
-    rows = [np.concatenate([transitions[k], np.zeros((size - n,) + transitions[k].shape[1:],
-                                                     transitions[k].dtype)]) for k in keys]
-    return rows, (np.arange(size) < n).astype(np.float32)
 
 
 def known_state_cost(cfg: CASEConfig, spec=None):

@@ -185,3 +185,14 @@ def outcome_disarms(state_costs, acted, policy_shares) -> bool:
     if acted.sum() < MIN_STATES or (costs > 0).sum() < MIN_STATES or not policy_shares:
         return False
     return violation_share(costs) > max(policy_shares)
+
+
+def padded_episode(transitions: dict, keys) -> tuple[list[np.ndarray], np.ndarray]:
+    """The episode's ``keys`` padded with zero rows to a multiple of 256, and the weights
+    (1 on real rows): one compiled shape for every episode of up to 256 steps (1 024 for
+    the 1 000-step tasks), however early an episode ends."""
+    n = len(transitions[keys[0]])
+    size = 256 * -(-n // 256)
+    rows = [np.concatenate([transitions[k], np.zeros((size - n,) + transitions[k].shape[1:],
+                                                     transitions[k].dtype)]) for k in keys]
+    return rows, (np.arange(size) < n).astype(np.float32)
