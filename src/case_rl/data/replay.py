@@ -121,19 +121,28 @@ class ReplayBuffer:
         return (self.data["obs"][start], self.data["act"][idx], self.data["next_obs"][idx],
                 mask.astype(np.float32))
 
+    def recent_rows(self, n: int) -> np.ndarray:
+        """Rows of the last ``n`` transitions added (all of D when it holds fewer)."""
+        n = min(n, self.size)
+        return (self.ptr - n + np.arange(n)) % self.capacity
+
     def start_states(self, updates: int, n: int, safe_only: bool, with_costs: bool = False,
-                     realized_gamma: float | None = None):
+                     realized_gamma: float | None = None, recent: int | None = None):
         """[updates, n, obs] real states; with ``safe_only`` only states with I(s) = 0;
         with ``with_costs`` also their I(s) ([updates, n]); with ``realized_gamma`` also
         what followed them (:meth:`realized_cost_to_go`: G_t [updates, n], its tail
-        discount [updates, n] and s_T [updates, n, obs]). No extra random draws."""
+        discount [updates, n] and s_T [updates, n, obs]); with ``recent`` only among the
+        last ``recent`` transitions added, or, where none of those is safe and
+        ``safe_only``, among all of D. No extra random draws."""
+        pool = np.arange(self.size) if recent is None else np.sort(self.recent_rows(recent))
         if safe_only:
-            pool = np.flatnonzero(self.view("obs_cost") == 0.0)
-            if pool.size == 0:
+            safe = pool[self.data["obs_cost"][pool] == 0.0]
+            if safe.size == 0 and recent is not None:  # the policy violates everywhere now
+                safe = np.flatnonzero(self.view("obs_cost") == 0.0)
+            if safe.size == 0:
                 raise DataError("no safe state (I(s) = 0) in the replay buffer to start "
                                    "the actor's rollouts from")
-        else:
-            pool = np.arange(self.size)
+            pool = safe
         idx = pool[self.rng.integers(0, pool.size, size=(updates, n))]
         out = (self.data["obs"][idx],)
         if with_costs:

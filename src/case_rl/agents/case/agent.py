@@ -373,12 +373,16 @@ class CASEAgent:
         if safe_starts is None:
             safe_starts = buffer.start_states(n_up, cfg.actor.batch_size,
                                               safe_only=cfg.actor.start_states == "safe")
+        window = cfg.actor.constraint_window
+        constraint_starts = None if window is None else jnp.asarray(buffer.start_states(
+            n_up, cfg.actor.batch_size, safe_only=True, recent=window))
         self.key, keys = self._key_chain(self.key, (k + 1) * n_up)
         params, critic_opt, policy_opt, info = self._update_pairs(
             self.params, self.opt_states.critics, self.opt_states.policy, starts,
             start_costs, jnp.asarray(safe_starts),
             keys.reshape((n_up, k + 1) + keys.shape[1:]), cfg, self.cost_limit, self.cost_fn,
-            realized, behaviour if behaviour is not None else self.params.policy)
+            realized, behaviour if behaviour is not None else self.params.policy,
+            constraint_starts)
         info = jax.device_get(info)
         check_finite(info, float(params.lagrange), n_up, cfg,
                      lambda: data_scale_hint(buffer))

@@ -225,6 +225,10 @@ class ActorConfig:
     # steady ~1 % violation rate); None = the task's own default (envs registry). The
     # baselines' lagrange.cost_limit is in violations per 1 000 env steps (OmniSafe's)
     cost_limit: float | None = None
+    # not in paper: lambda's step measures C on rollouts from the safe states among the
+    # last this many env steps (the current policy's own states) instead of eq. (3)'s
+    # whole-buffer starts; None = the paper (docs/configuration.md, actor.constraint_window)
+    constraint_window: int | None = None
     normalize_inputs: bool = False  # not in paper: standardise states with the model's stats
 
     def validate(self) -> None:
@@ -244,6 +248,11 @@ class ActorConfig:
                               f"got {self.trust_region}")
         if self.cost_limit is not None and self.cost_limit < 0:
             raise ConfigError("actor.cost_limit must be >= 0 or null")
+        if self.constraint_window is not None and not (
+                isinstance(self.constraint_window, int) and self.constraint_window >= 1):
+            raise ConfigError(f"actor.constraint_window must be a whole number of env steps "
+                              f">= 1, or null (the whole buffer, the paper); got "
+                              f"{self.constraint_window!r}")
         if not self.min_log_std < self.max_log_std:
             raise ConfigError(f"actor.min_log_std ({self.min_log_std}) must be < "
                               f"actor.max_log_std ({self.max_log_std})")

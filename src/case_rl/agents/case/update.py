@@ -93,17 +93,32 @@ def critic_step(params: CASEParams, opt_state, starts, start_costs, key, cfg: CA
 
 
 def actor_step(params: CASEParams, opt_state, safe_starts, key, cfg: CASEConfig,
-               cost_limit: float, cost_fn=None, behaviour=None):
+               cost_limit: float, cost_fn=None, behaviour=None, constraint_starts=None):
     """One policy update on eq. (3) and one SGD step on lambda. ``behaviour``: the policy
-    that collected the last episode (read when actor.trust_region > 0)."""
+    that collected the last episode (read when actor.trust_region > 0).
+    ``constraint_starts`` (``actor.constraint_window``; None = the paper): the states
+    whose imagined tail cost C the lambda step reads, instead of ``safe_starts``'.
+
+    Why: lambda's dual step should measure the constraint of the policy it prices, on
+    that policy's own states. From the whole buffer's safe states, old states near the
+    limit that the current policy no longer visits keep C above the limit: on
+    SafetyHopperVelocity-v1 (seed 0, after 8 726 steps, none of the last five episodes
+    violating) C was 0.141 from all safe states and 0.008 from the last 2 000, and lambda
+    had risen to 5.7 (docs/notes/defaults-across-tasks.md, section 51)."""
     others = (params.model, params.value, params.safety, params.stats)
+    cfgs = (cfg.model, cfg.critic, cfg.actor, cost_fn)
     (loss, info), grads = eqx.filter_value_and_grad(actor_loss, has_aux=True)(
-        params.policy, others, safe_starts, key, params.lagrange,
-        (cfg.model, cfg.critic, cfg.actor, cost_fn), behaviour)
+        params.policy, others, safe_starts, key, params.lagrange, cfgs, behaviour)
     opt = _clipped_adam(cfg.actor.learning_rate, cfg.actor.grad_clip)
     updates, opt_state = opt.update(grads, opt_state, eqx.filter(params.policy, eqx.is_array))
     policy = eqx.apply_updates(params.policy, updates)
-    lagrange = lagrange_update(params.lagrange, info["cost_return"], cost_limit,
+    constraint = info["cost_return"]
+    if constraint_starts is not None:  # same policy and key, the recent states
+        _, c_info = actor_loss(params.policy, others, constraint_starts, key,
+                               params.lagrange, cfgs, behaviour)
+        constraint = jax.lax.stop_gradient(c_info["cost_return"])
+        info = {**info, "constraint_return": constraint}
+    lagrange = lagrange_update(params.lagrange, constraint, cost_limit,
                                cfg.actor.lagrange_lr)
     params = eqx.tree_at(lambda p: (p.policy, p.lagrange), params, (policy, lagrange))
     return params, opt_state, info
@@ -122,14 +137,15 @@ def key_chain(key, n: int):
 
 def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs,
                  safe_starts, keys, cfg: CASEConfig, cost_limit: float, cost_fn=None,
-                 realized=None, behaviour=None):
+                 realized=None, behaviour=None, constraint_starts=None):
     """All of an episode's ``critic_step``/``actor_step`` pairs in one ``lax.scan``: one
     dispatch instead of two per pair, no host round trip between them. A pair is
     K = ``critic.steps_per_pair`` critic steps, then one actor step. ``starts`` and
     ``start_costs`` ([U, K, ...]), ``safe_starts`` ([U, ...]) and ``keys`` ([U, K + 1, ...]:
     the critic steps', then the actor's) carry the update index first, as does
     ``realized`` ([U, K, ...] each; None unless critic.safety_anchor > 0). ``behaviour``:
-    the policy that collected the last episode (actor_step). Returns the last pair's
+    the policy that collected the last episode (actor_step); ``constraint_starts``
+    ([U, ...] or None) the lambda step's states (actor_step). Returns the last pair's
     metrics, as the per-step loop did."""
     arrays, static = eqx.partition(params, eqx.is_array)
     k_critic = cfg.critic.steps_per_pair
@@ -152,7 +168,7 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
 
     def pair(carry, xs):
         arrays, critic_opt, policy_opt = carry
-        s, s_cost, safe_s, k, real = xs
+        s, s_cost, safe_s, k, real, constraint_s = xs
         p = eqx.combine(arrays, static)
         p, critic_opt, c_info = critic_steps(p, critic_opt, s, s_cost, k[:k_critic], real)
         s = s[-1]  # the last critic step's batch, for the check below
@@ -167,7 +183,7 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
             safety_values)) & jnp.all(jnp.abs(safety_values) < SAFETY_VALUE_BOUND / (
                 1.0 - cfg.critic.safety_gamma))}
         p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[k_critic], cfg,
-                                           cost_limit, cost_fn, behaviour)
+                                           cost_limit, cost_fn, behaviour, constraint_s)
         # divergence checks, one reduction each, inside the same call (no host round trip)
         # a saturated tanh (|mu| >= SATURATED) has no gradient left: diverged too
         finite["actor"] = all_finite((p.policy, a_info)) & jnp.all(jnp.abs(
@@ -178,7 +194,7 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
 
     (arrays, critic_opt, policy_opt), (infos, finite) = jax.lax.scan(
         pair, (arrays, critic_opt, policy_opt),
-        (starts, start_costs, safe_starts, keys, realized))
+        (starts, start_costs, safe_starts, keys, realized, constraint_starts))
     last = jax.tree_util.tree_map(lambda x: x[-1], infos)
     # index of the first pair whose part went non-finite (the number of pairs if none):
     # once one part diverges the others follow, so the first one is the one to name
