@@ -101,7 +101,7 @@ def test_run_pairs_with_a_window_updates_and_moves_lambda_by_the_window_only():
     assert float(agent.params.lagrange) != pytest.approx(float(twin.params.lagrange))
 
 
-@pytest.mark.parametrize("bad", ["0", "-5", "2.5"])
+@pytest.mark.parametrize("bad", ["0", "-5", "2.5", "true"])
 def test_constraint_window_must_be_a_positive_whole_number(bad):
     with pytest.raises(ConfigError, match="actor.constraint_window"):
         CASEConfig().with_overrides([f"actor.constraint_window={bad}"])

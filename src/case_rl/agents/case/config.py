@@ -249,7 +249,8 @@ class ActorConfig:
         if self.cost_limit is not None and self.cost_limit < 0:
             raise ConfigError("actor.cost_limit must be >= 0 or null")
         if self.constraint_window is not None and not (
-                isinstance(self.constraint_window, int) and self.constraint_window >= 1):
+                isinstance(self.constraint_window, int)
+                and not isinstance(self.constraint_window, bool) and self.constraint_window >= 1):
             raise ConfigError(f"actor.constraint_window must be a whole number of env steps "
                               f">= 1, or null (the whole buffer, the paper); got "
                               f"{self.constraint_window!r}")
