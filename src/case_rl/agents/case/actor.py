@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from case_rl.agents.case.critics import ensemble_values, member_returns
+from case_rl.agents.case.critics import ensemble_values, member_cost_returns, member_returns
 from case_rl.agents.case.imagination import imagine_ensemble
 from case_rl.core.policy import policy_mean_logstd
 from case_rl.errors import InputError
@@ -86,3 +86,15 @@ def actor_loss(policy, others, safe_starts, key, lagrange, cfgs, behaviour=None)
         info["behaviour_kl"] = behaviour_kl(policy, behaviour, safe_starts, actor_cfg, stats)
         loss = loss + actor_cfg.trust_region * info["behaviour_kl"]
     return loss, info
+
+
+def imagined_tail_cost(policy, others, starts, key, cfgs):
+    """C of eq. (3) alone: the ensemble-mean tail cost return of the policy's rollouts from
+    ``starts`` (what lambda's step reads under actor.constraint_window); unlike
+    :func:`actor_loss` it evaluates neither the value ensemble nor the trust region."""
+    model, _, safety, stats = others
+    model_cfg, critic_cfg, actor_cfg, cost_fn = cfgs
+    traj = imagine_ensemble(policy, model, stats, starts, key, critic_cfg.horizon,
+                            actor_cfg, model_cfg, cost_fn=cost_fn)
+    vs = ensemble_values(safety, traj.states, stats, critic_cfg)
+    return jnp.mean(member_cost_returns(traj, vs, critic_cfg).mean(0)[actor_cfg.tail_start:])

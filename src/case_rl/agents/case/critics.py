@@ -38,11 +38,17 @@ def member_returns(traj: Trajectory, values, safety_values, cfg: CriticConfig):
     ``traj`` fields and the value arrays carry the ensemble axis first.
     """
     disc_r = reward_discounts(cfg.gamma, traj.terminations)
-    disc_c = safety_discounts(cfg.safety_gamma, traj.terminations, cfg.safety_uses_termination)
     td = jax.vmap(td_lambda_returns, in_axes=(0, 0, 0, None))
     returns = td(traj.rewards, values, disc_r, cfg.td_lambda)
-    cost_returns = td(traj.state_costs, safety_values, disc_c, cfg.safety_td_lambda)
-    return returns, cost_returns
+    return returns, member_cost_returns(traj, safety_values, cfg)
+
+
+def member_cost_returns(traj: Trajectory, safety_values, cfg: CriticConfig):
+    """Per-member TD(lambda) cost returns C^i [B, H, N] (the safety half of
+    :func:`member_returns`)."""
+    disc_c = safety_discounts(cfg.safety_gamma, traj.terminations, cfg.safety_uses_termination)
+    td = jax.vmap(td_lambda_returns, in_axes=(0, 0, 0, None))
+    return td(traj.state_costs, safety_values, disc_c, cfg.safety_td_lambda)
 
 
 def critic_targets(traj: Trajectory, value_target, safety_target, stats, cfg: CriticConfig):

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from case_rl.agents.case.actor import actor_loss, lagrange_update
+from case_rl.agents.case.actor import actor_loss, imagined_tail_cost, lagrange_update
 from case_rl.agents.case.config import CASEConfig
 from case_rl.agents.case.critics import (
     critic_loss,
@@ -114,9 +114,8 @@ def actor_step(params: CASEParams, opt_state, safe_starts, key, cfg: CASEConfig,
     policy = eqx.apply_updates(params.policy, updates)
     constraint = info["cost_return"]
     if constraint_starts is not None:  # same policy and key, the recent states
-        _, c_info = actor_loss(params.policy, others, constraint_starts, key,
-                               params.lagrange, cfgs, behaviour)
-        constraint = jax.lax.stop_gradient(c_info["cost_return"])
+        constraint = jax.lax.stop_gradient(
+            imagined_tail_cost(params.policy, others, constraint_starts, key, cfgs))
         info = {**info, "constraint_return": constraint}
     lagrange = lagrange_update(params.lagrange, constraint, cost_limit,
                                cfg.actor.lagrange_lr)
