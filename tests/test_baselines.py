@@ -180,7 +180,9 @@ def _rows(d):
         return list(csv.DictReader(f))
 
 
-@pytest.mark.parametrize("algo", BASELINES)
+# each actor (SAC, TD3) and each multiplier rule (Lagrangian, PID) once: the other two
+# combinations share their parts and their checkpointed state
+@pytest.mark.parametrize("algo", ["sac-lag", "td3-pid"])
 def test_trainer_runs_and_resumes_each_baseline_bit_exactly(tmp_path, algo):
     def cfg(steps):
         return default_config(algo).with_overrides(

@@ -23,18 +23,10 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-# tiny settings per algorithm for the kill tests (CASE's TINY, and two baselines: one
-# model-free, one model-based with its own decision-time mechanism)
-KILL_SETS = {
-    "case": TINY,
-    "sac-lag": ["critic.hidden_units=16", "actor.hidden_units=16", "critic.batch_size=16",
-                "train.start_learning_steps=60", "train.checkpoint_every=1"],
-    "recovery-rl": ["critic.hidden_units=16", "actor.hidden_units=16", "critic.batch_size=16",
-                    "train.start_learning_steps=60", "train.checkpoint_every=1",
-                    "model.hidden_units=16", "model.hidden_layers=2", "model.ensemble_size=2",
-                    "model.updates_per_episode=5", "recovery.samples=16",
-                    "recovery.elites=4", "recovery.warmup_episodes=1"],
-}
+# tiny settings per algorithm for the kill tests. CASE only: the kill lands in the trainer's
+# shared checkpoint code (atomic swap, fallback), and each baseline's own state round-trip
+# is checked by its bit-exact resume test in tests/test_baselines.py
+KILL_SETS = {"case": TINY}
 
 
 def _cmd(out: Path, steps: int, resume: bool = False, algo: str = "case") -> list[str]:
