@@ -13,8 +13,10 @@ cost limit):
   - realized, policy alone: the same, on the states whose next 12 actions were all the
     policy's own (the filter did not act).
 And the cost head's calibration on those transitions: the real cost rate against the
-members' mean and worst predicted P(I = 1). Used for docs/notes/defaults-across-tasks.md,
-section 53.
+members' mean and worst predicted P(I = 1); and, on the states whose next H steps the
+policy took alone, the model replaying those recorded actions (open loop) beside the real
+costs, to tell the model's dynamics from the policy's use of them. Used for
+docs/notes/defaults-across-tasks.md, section 53.
 """
 
 from __future__ import annotations
@@ -59,6 +61,25 @@ def realized_tail(to_go, episode, tail_start: int, horizon: int):
                 for j in range(tail_start, horizon)]
         out[t] = np.mean(vals)
     return out
+
+
+def open_loop_costs(p, cfg, obs, act, starts, horizon: int, key):
+    """Per step j = 1..H, the members' mean P(I(s_{t+j}) = 1) when each member replays the
+    recorded actions a_t..a_{t+H-1} from the real s_t (next states sampled as imagine does)."""
+    def member(net_i, k):
+        def step(state, xs):
+            a, kk = xs
+            pred = predict_member(net_i, p.stats, state, a, cfg.model)
+            nxt = pred.next_mean + pred.next_std * jax.random.normal(kk, state.shape)
+            return nxt, jax.nn.sigmoid(pred.cost_logit)
+        acts = jnp.stack([jnp.asarray(act[starts + j]) for j in range(horizon)])
+        _, costs = jax.lax.scan(step, jnp.asarray(obs[starts]),
+                                (acts, jax.random.split(k, horizon)))
+        return costs
+    members = jax.tree_util.tree_leaves(eqx.filter(p.model, eqx.is_array))[0].shape[0]
+    costs = eqx.filter_vmap(member, in_axes=(eqx.if_array(0), 0))(
+        p.model, jax.random.split(key, members))
+    return np.asarray(costs).mean((0, 2))
 
 
 def main() -> None:
@@ -106,12 +127,16 @@ def main() -> None:
     keys = jax.random.split(jax.random.PRNGKey(0), 8)
     imagined = np.mean([float(imagined_tail_cost(p.policy, others, jnp.asarray(obs[rows]),
                                                  k, cfgs)) for k in keys])
+    own_rows = rows[alone[rows]]
+    imagined_own = np.mean([float(imagined_tail_cost(
+        p.policy, others, jnp.asarray(obs[own_rows]), k, cfgs)) for k in keys]) \
+        if len(own_rows) else float("nan")
     print(f"{cfg.train.task} {args.run_dir.name}: {n} transitions, {int(episode.max()) + 1} "
           f"episodes; last {args.episodes}: {len(rows)} safe states, lambda "
           f"{float(p.lagrange):.4g}, cost limit {agent.cost_limit:g}")
     print(f"C of eq. (3): imagined {imagined:.4f} | realized {tail[rows].mean():.4f} | "
           f"realized, policy alone {tail[rows][alone[rows]].mean():.4f} "
-          f"({int(alone[rows].sum())} states)")
+          f"({int(alone[rows].sum())} states) | imagined on those states {imagined_own:.4f}")
     print(f"cost rate {cost[rows].mean():.4f} | P(I=1) mean {p_cost.mean():.4f} / worst "
           f"{p_cost.max(0).mean():.4f} | on cost-0 rows mean "
           f"{p_cost[:, cost[rows] == 0].mean():.4f}")
@@ -120,6 +145,20 @@ def main() -> None:
     print("per step j = 1..H, imagined P(I=1):", np.round(step_cost, 4))
     print("per step j = 1..H, real I(s_{t+j}):  ", np.round(real_step, 4))
     print("per step j = 1..H, imagined P(no termination yet):", np.round(alive, 3))
+    whole = np.array([t + cc.horizon < n and episode[t + cc.horizon] == episode[t]
+                      for t in rows]) & alone[rows]
+    if whole.any():
+        seg = rows[whole]
+        print(f"open loop, the recorded actions of {len(seg)} policy-alone segments, "
+              "P(I=1) per step j = 1..H:",
+              np.round(open_loop_costs(p, cfg, obs, act, seg, cc.horizon,
+                                       jax.random.PRNGKey(2)), 4))
+        print("   the same segments, real I(s_{t+j}):",
+              np.round([state_cost[seg + j].mean() for j in range(1, cc.horizon + 1)], 4))
+        traj_seg = imagine_ensemble(p.policy, p.model, p.stats, jnp.asarray(obs[seg]),
+                                    jax.random.PRNGKey(1), cc.horizon, ac, cfg.model)
+        print("   the same segments, imagined with the policy:",
+              np.round(np.asarray(traj_seg.costs).mean((0, 2)), 4))
     print("per step j = 0..H, V^safe of the imagined state (members' mean):",
           np.round(v_imag, 3))
 
