@@ -10,8 +10,9 @@ cost limit):
   - imagined: eq. (3)'s C of the checkpoint's policy from those states (actor.imagined_tail_cost);
   - realized: the same tail mean of the real episodes' discounted cost-to-go from each state
     (the behaviour that collected them, filter included; 0 after an episode ends);
-  - realized, policy alone: the same, on the states whose next 12 actions were all the
-    policy's own (the filter did not act).
+  - realized, policy alone: the same, on the states whose next H recorded actions were all
+    the policy's own (the filter did not act); near an episode's end those H rows run into
+    the next episode's first ones, a small overreach left as the committed output has it.
 And the cost head's calibration on those transitions: the real cost rate against the
 members' mean and worst predicted P(I = 1); and, on the states whose next H steps the
 policy took alone, the model replaying those recorded actions (open loop) beside the real
