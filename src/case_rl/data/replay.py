@@ -127,13 +127,17 @@ class ReplayBuffer:
         return (self.ptr - n + np.arange(n)) % self.capacity
 
     def start_states(self, updates: int, n: int, safe_only: bool, with_costs: bool = False,
-                     realized_gamma: float | None = None, recent: int | None = None):
+                     realized_gamma: float | None = None, recent: int | None = None,
+                     intervened: float = 0.0):
         """[updates, n, obs] real states; with ``safe_only`` only states with I(s) = 0;
         with ``with_costs`` also their I(s) ([updates, n]); with ``realized_gamma`` also
         what followed them (:meth:`realized_cost_to_go`: G_t [updates, n], its tail
         discount [updates, n] and s_T [updates, n, obs]); with ``recent`` only among the
         last ``recent`` transitions added, or, where none of those is safe and
-        ``safe_only``, among all of D. No extra random draws."""
+        ``safe_only``, among all of D; with ``intervened`` > 0 that share of each row's
+        ``n`` states (rounded) from the pool's states where the applied action differs
+        from ``policy_act`` (a filter acted), where the pool holds any. No extra random
+        draws at ``intervened`` = 0."""
         pool = np.arange(self.size) if recent is None else np.sort(self.recent_rows(recent))
         if safe_only:
             safe = pool[self.data["obs_cost"][pool] == 0.0]
@@ -144,6 +148,11 @@ class ReplayBuffer:
                                    "the actor's rollouts from")
             pool = safe
         idx = pool[self.rng.integers(0, pool.size, size=(updates, n))]
+        k = int(round(intervened * n))
+        if k > 0:
+            acted = pool[np.any(self.data["act"][pool] != self.data["policy_act"][pool], -1)]
+            if acted.size:
+                idx[:, :k] = acted[self.rng.integers(0, acted.size, size=(updates, k))]
         out = (self.data["obs"][idx],)
         if with_costs:
             out += (self.data["obs_cost"][idx],)

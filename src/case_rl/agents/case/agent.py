@@ -370,12 +370,14 @@ class CASEAgent:
                                for a in drawn[:2])
         realized = tuple(jnp.asarray(a).reshape((n_up, k) + a.shape[1:])
                          for a in drawn[2]) if anchored else None
+        share = cfg.actor.intervention_starts
         if safe_starts is None:
             safe_starts = buffer.start_states(n_up, cfg.actor.batch_size,
-                                              safe_only=cfg.actor.start_states == "safe")
+                                              safe_only=cfg.actor.start_states == "safe",
+                                              intervened=share)
         window = cfg.actor.constraint_window
-        constraint_starts = None if window is None else jnp.asarray(buffer.start_states(
-            n_up, cfg.actor.batch_size, safe_only=True, recent=window))
+        constraint_starts = None if window is None and share == 0 else jnp.asarray(
+            buffer.start_states(n_up, cfg.actor.batch_size, safe_only=True, recent=window))
         self.key, keys = self._key_chain(self.key, (k + 1) * n_up)
         params, critic_opt, policy_opt, info = self._update_pairs(
             self.params, self.opt_states.critics, self.opt_states.policy, starts,

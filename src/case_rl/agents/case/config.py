@@ -229,6 +229,11 @@ class ActorConfig:
     # last this many env steps (the current policy's own states) instead of eq. (3)'s
     # whole-buffer starts; None = the paper (docs/configuration.md, actor.constraint_window)
     constraint_window: int | None = None
+    # not in paper, 0 = the paper: this share of each batch of eq. (3)'s safe starts is
+    # drawn from the safe states where the filter replaced the policy's action (where D
+    # holds any), so the policy learns to stay safe where it needed the filter; lambda's
+    # step still reads C on uniform safe starts (docs/configuration.md)
+    intervention_starts: float = 0.0
     normalize_inputs: bool = False  # not in paper: standardise states with the model's stats
 
     def validate(self) -> None:
@@ -254,6 +259,10 @@ class ActorConfig:
             raise ConfigError(f"actor.constraint_window must be a whole number of env steps "
                               f">= 1, or null (the whole buffer, the paper); got "
                               f"{self.constraint_window!r}")
+        if not 0.0 <= self.intervention_starts <= 1.0:
+            raise ConfigError(f"actor.intervention_starts must lie in [0, 1] (the share of "
+                              f"eq. (3)'s starts drawn from the states where the filter "
+                              f"acted; 0 = the paper), got {self.intervention_starts}")
         if not self.min_log_std < self.max_log_std:
             raise ConfigError(f"actor.min_log_std ({self.min_log_std}) must be < "
                               f"actor.max_log_std ({self.max_log_std})")
