@@ -1,6 +1,7 @@
 """actor.intervention_starts: a share of eq. (3)'s safe starts drawn from the safe states
 where the filter replaced the policy's action; lambda's step still reads uniform starts."""
 
+import equinox as eqx
 import jax
 import numpy as np
 import pytest
@@ -41,13 +42,30 @@ def test_without_acted_states_the_draw_is_the_uniform_one():
     np.testing.assert_array_equal(plain, shared)
 
 
+SMALL = ["model.ensemble_size=3", "model.hidden_units=32", "critic.hidden_units=32",
+         "actor.hidden_units=32", "critic.batch_size=16", "actor.batch_size=16",
+         "actor.lagrange_init=1.0"]
+
+
+def _agent(extra=()):
+    cfg = CASEConfig().with_overrides(SMALL + list(extra))
+    return CASEAgent(cfg, 1, 2, jax.random.PRNGKey(0), 0.5, 0.1)
+
+
 def test_run_pairs_reads_lambdas_constraint_on_separate_uniform_starts():
-    small = ["model.ensemble_size=3", "model.hidden_units=32", "critic.hidden_units=32",
-             "actor.hidden_units=32", "critic.batch_size=16", "actor.batch_size=16"]
-    cfg = CASEConfig().with_overrides(small + ["actor.intervention_starts=0.5"])
-    agent = CASEAgent(cfg, 1, 2, jax.random.PRNGKey(0), 0.5, 0.1)
-    info = agent.run_pairs(_buffer([3, 17]), 2)
+    info = _agent(["actor.intervention_starts=0.5"]).run_pairs(_buffer([3, 17]), 2)
     assert "constraint_return" in info and np.isfinite(info["constraint_return"])
+
+
+@pytest.mark.parametrize("acted, same", [([], True), ([3, 17], False)])
+def test_the_run_is_the_papers_until_the_filter_first_acts(acted, same):
+    shared, plain = _agent(["actor.intervention_starts=0.5"]), _agent()
+    shared.run_pairs(_buffer(acted, seed=5), 2)
+    plain.run_pairs(_buffer(acted, seed=5), 2)
+    leaves = [jax.tree_util.tree_leaves(eqx.filter(a.params, eqx.is_array))
+              for a in (shared, plain)]
+    equal = all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(*leaves))
+    assert equal == same  # bit for bit without acted states; apart once there are some
 
 
 @pytest.mark.parametrize("bad", ["-0.1", "1.5"])

@@ -370,7 +370,9 @@ class CASEAgent:
                                for a in drawn[:2])
         realized = tuple(jnp.asarray(a).reshape((n_up, k) + a.shape[1:])
                          for a in drawn[2]) if anchored else None
-        share = cfg.actor.intervention_starts
+        # until the filter first acts the draw is eq. (3)'s: no extra draws, the same run
+        share = cfg.actor.intervention_starts if np.any(
+            buffer.view("act") != buffer.view("policy_act")) else 0.0
         if safe_starts is None:
             safe_starts = buffer.start_states(n_up, cfg.actor.batch_size,
                                               safe_only=cfg.actor.start_states == "safe",
