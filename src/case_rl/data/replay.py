@@ -187,6 +187,11 @@ class ReplayBuffer:
         self._ctg = ((self.added, gamma), out)
         return out
 
+    def recent_cost_to_go(self, gamma: float, n: int) -> float:
+        """The mean of :meth:`realized_cost_to_go`'s G_t over the last ``n`` rows added: the
+        behaviour's realized constraint value (``actor.constraint_source=realized``)."""
+        return float(self.realized_cost_to_go(gamma)[0][self.recent_rows(n)].mean())
+
     def state_dict(self) -> dict:
         out = {k: self.view(k).copy() for k in FIELDS}
         out.update(boot=self.boot[: self.size].copy(), ptr=self.ptr, size=self.size,

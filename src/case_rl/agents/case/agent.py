@@ -378,7 +378,8 @@ class CASEAgent:
                                               safe_only=cfg.actor.start_states == "safe",
                                               intervened=share)
         window = cfg.actor.constraint_window
-        constraint_starts = None if window is None and share == 0 else jnp.asarray(
+        imagined = cfg.actor.constraint_source == "imagined" and (window or share)
+        constraint_starts = None if not imagined else jnp.asarray(
             buffer.start_states(n_up, cfg.actor.batch_size, safe_only=True, recent=window))
         self.key, keys = self._key_chain(self.key, (k + 1) * n_up)
         params, critic_opt, policy_opt, info = self._update_pairs(
@@ -386,7 +387,9 @@ class CASEAgent:
             start_costs, jnp.asarray(safe_starts),
             keys.reshape((n_up, k + 1) + keys.shape[1:]), cfg, self.cost_limit, self.cost_fn,
             realized, behaviour if behaviour is not None else self.params.policy,
-            constraint_starts)
+            constraint_starts, None if cfg.actor.constraint_source == "imagined" else
+            jnp.float32(buffer.recent_cost_to_go(cfg.critic.safety_gamma,
+                                                 cfg.actor.constraint_window or 1000)))
         info = jax.device_get(info)
         check_finite(info, float(params.lagrange), n_up, cfg,
                      lambda: data_scale_hint(buffer))

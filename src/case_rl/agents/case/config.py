@@ -229,6 +229,11 @@ class ActorConfig:
     # last this many env steps (the current policy's own states) instead of eq. (3)'s
     # whole-buffer starts; None = the paper (docs/configuration.md, actor.constraint_window)
     constraint_window: int | None = None
+    # not in paper: "realized" steps lambda on the real episodes' mean gamma_safe-discounted
+    # cost-to-go over the last constraint_window (default 1 000) env steps, the behaviour's
+    # own constraint (filter included), instead of eq. (3)'s imagined C ("imagined", the
+    # paper); the policy's gradient is unchanged (docs/configuration.md)
+    constraint_source: Literal["imagined", "realized"] = "imagined"
     # not in paper, 0 = the paper: this share of each batch of eq. (3)'s safe starts is
     # drawn from the safe states where the filter replaced the policy's action (where D
     # holds any), so the policy learns to stay safe where it needed the filter; lambda's

@@ -93,11 +93,14 @@ def critic_step(params: CASEParams, opt_state, starts, start_costs, key, cfg: CA
 
 
 def actor_step(params: CASEParams, opt_state, safe_starts, key, cfg: CASEConfig,
-               cost_limit: float, cost_fn=None, behaviour=None, constraint_starts=None):
+               cost_limit: float, cost_fn=None, behaviour=None, constraint_starts=None,
+               realized_constraint=None):
     """One policy update on eq. (3) and one SGD step on lambda. ``behaviour``: the policy
     that collected the last episode (read when actor.trust_region > 0).
     ``constraint_starts`` (``actor.constraint_window``; None = the paper): the states
     whose imagined tail cost C the lambda step reads, instead of ``safe_starts``'.
+    ``realized_constraint`` (``actor.constraint_source=realized``; None = the paper): a
+    scalar the lambda step reads instead of any imagined C.
 
     Why: lambda's dual step should measure the constraint of the policy it prices, on
     that policy's own states. From the whole buffer's safe states, old states near the
@@ -116,6 +119,9 @@ def actor_step(params: CASEParams, opt_state, safe_starts, key, cfg: CASEConfig,
     if constraint_starts is not None:  # same policy and key, the recent states
         constraint = jax.lax.stop_gradient(
             imagined_tail_cost(params.policy, others, constraint_starts, key, cfgs))
+        info = {**info, "constraint_return": constraint}
+    if realized_constraint is not None:
+        constraint = realized_constraint
         info = {**info, "constraint_return": constraint}
     lagrange = lagrange_update(params.lagrange, constraint, cost_limit,
                                cfg.actor.lagrange_lr)
@@ -136,7 +142,8 @@ def key_chain(key, n: int):
 
 def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs,
                  safe_starts, keys, cfg: CASEConfig, cost_limit: float, cost_fn=None,
-                 realized=None, behaviour=None, constraint_starts=None):
+                 realized=None, behaviour=None, constraint_starts=None,
+                 realized_constraint=None):
     """All of an episode's ``critic_step``/``actor_step`` pairs in one ``lax.scan``: one
     dispatch instead of two per pair, no host round trip between them. A pair is
     K = ``critic.steps_per_pair`` critic steps, then one actor step. ``starts`` and
@@ -144,8 +151,9 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
     the critic steps', then the actor's) carry the update index first, as does
     ``realized`` ([U, K, ...] each; None unless critic.safety_anchor > 0). ``behaviour``:
     the policy that collected the last episode (actor_step); ``constraint_starts``
-    ([U, ...] or None) the lambda step's states (actor_step). Returns the last pair's
-    metrics, as the per-step loop did."""
+    ([U, ...] or None) the lambda step's states and ``realized_constraint`` (a scalar or
+    None) its realized C (actor_step). Returns the last pair's metrics, as the per-step
+    loop did."""
     arrays, static = eqx.partition(params, eqx.is_array)
     k_critic = cfg.critic.steps_per_pair
 
@@ -182,7 +190,8 @@ def update_pairs(params: CASEParams, critic_opt, policy_opt, starts, start_costs
             safety_values)) & jnp.all(jnp.abs(safety_values) < SAFETY_VALUE_BOUND / (
                 1.0 - cfg.critic.safety_gamma))}
         p, policy_opt, a_info = actor_step(p, policy_opt, safe_s, k[k_critic], cfg,
-                                           cost_limit, cost_fn, behaviour, constraint_s)
+                                           cost_limit, cost_fn, behaviour, constraint_s,
+                                           realized_constraint)
         # divergence checks, one reduction each, inside the same call (no host round trip)
         # a saturated tanh (|mu| >= SATURATED) has no gradient left: diverged too
         finite["actor"] = all_finite((p.policy, a_info)) & jnp.all(jnp.abs(
