@@ -110,6 +110,8 @@ def main() -> None:
                          acted[t:t + args.steps][same].sum()))
     print(f"{len(starts)} onsets in the last {args.episodes} episodes, {args.steps} steps "
           f"from each")
+    if not starts:
+        return  # the filter never acted (a no-filter twin): the split above is all
     summary("recorded episodes (the agents of the time)", recorded)
     for use in (True, False):
         summary("checkpoint's agent " + ("with its filter" if use else "alone"),
