@@ -25,10 +25,7 @@ from case_rl.agents.case.arming import (
     violation_share,
 )
 from case_rl.agents.case.config import CASEConfig
-from case_rl.agents.case.critics import (
-    critic_inputs,
-    init_critic_ensemble,
-)
+from case_rl.agents.case.critics import critic_inputs, init_critic_ensemble
 from case_rl.agents.case.safety_filter import (
     FilterFns,
     FilterResult,
@@ -371,7 +368,7 @@ class CASEAgent:
         realized = tuple(jnp.asarray(a).reshape((n_up, k) + a.shape[1:])
                          for a in drawn[2]) if anchored else None
         # until the filter first acts the draw is eq. (3)'s: no extra draws, the same run
-        share = cfg.actor.intervention_starts if np.any(
+        share = cfg.actor.intervention_starts if cfg.actor.intervention_starts and np.any(
             buffer.view("act") != buffer.view("policy_act")) else 0.0
         if safe_starts is None:
             safe_starts = buffer.start_states(n_up, cfg.actor.batch_size,
