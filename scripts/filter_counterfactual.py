@@ -1,6 +1,7 @@
 """Does the safety filter lower violations at the real states where it acts?
 
     python scripts/filter_counterfactual.py RUN_DIR [--episodes 30] [--steps 60] [--repeats 3]
+        [--set KEY=VALUE ...]
 
 Reads a CASE run's newest checkpoint (parameters and replay buffer) of a MuJoCo task whose
 observation is the simulator's state without the root's x position (Hopper, Walker2d and
@@ -13,8 +14,10 @@ the env clipped is skipped). It prints:
     episode did over the next ``--steps`` steps, and what the checkpoint's agent does from
     the same simulator state in the real env, ``--repeats`` times with its filter and as
     many without it (sampled actions, as in exploration).
-So it tells a filter whose plans fail (the agent with the filter violates as often as
-without it) from a policy that leans on its filter (the agent alone violates far more).
+``--set`` overrides the checkpoint's config for the agent's rollouts (e.g. a longer
+``filter.horizon``: the same parameters with another filter). So it tells a filter whose
+plans fail (the agent with the filter violates as often as without it) from a policy that
+leans on its filter (the agent alone violates far more).
 Used for docs/notes/defaults-across-tasks.md, section 54.
 """
 
@@ -81,8 +84,9 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=30)
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
-    cfg = read_config(args.run_dir / "config.json")
+    cfg = read_config(args.run_dir / "config.json").with_overrides(args.set)
     spec, env = get_spec(cfg.train.task), make(cfg.train.task, seed=0)
     agent = build_agent(cfg, env.observation_space.shape[0], env.action_space.shape[0], spec)
     agent.params, _ = eqx.tree_deserialise_leaves(args.run_dir / "checkpoint" / "agent.eqx",
