@@ -189,7 +189,9 @@ class ReplayBuffer:
 
     def recent_cost_to_go(self, gamma: float, n: int) -> float:
         """The mean of :meth:`realized_cost_to_go`'s G_t over the last ``n`` rows added: the
-        behaviour's realized constraint value (``actor.constraint_source=realized``)."""
+        behaviour's realized constraint value (``actor.constraint_source=realized``). What
+        lies past an episode's last row counts 0: unlike the safety critic, which ignores
+        termination, this measure stops at a fall, and at a time limit it undercounts."""
         return float(self.realized_cost_to_go(gamma)[0][self.recent_rows(n)].mean())
 
     def state_dict(self) -> dict:
